@@ -1,4 +1,5 @@
-"""One short end-to-end case with the oracle estimator, and the campaign's table and cases.
+"""One short end-to-end case with the oracle estimator and the real visual odometry, and the
+campaign's table and cases.
 
 Faults (lost vision, rejected estimates and goals, failed calibration, NaN) are injected into the
 systems alone in test_task_sequencer.py, test_consistency_checker.py and
@@ -40,6 +41,10 @@ def test_end_to_end_oracle_case_succeeds(case):
     assert set(summary["phases"]) == {"orientation", "calibration", "position"}
     assert summary["phases"]["calibration"]["commands"] == 2
     assert summary["table2_calibration"]["success"]
+    # The real VisualOdometry + MotionCalibrator (the default), not the oracle odometry.
+    assert summary["odometry"] == "visual"
+    assert summary["table2_calibration"]["method"] == "hybrid_mixture"
+    assert max(summary["table2_calibration"]["residual_mean_abs_mm"]) < 1.0
     assert summary["true_lateral_error_final_mm"] < summary["hole_radial_clearance_mm"]
     assert max(summary["table1_orientation_error_deg"][:2]) < 1.5
     assert summary["true_orientation_error_deg"] < 1.0
@@ -76,3 +81,16 @@ def test_campaign_table_format():
     table, mean = campaign_table([row, failed])
     assert "| **mean** |" in table and "| paper |" in table and "NO: boom" in table
     assert mean["T3 X [mm]"] == pytest.approx(1.0) and mean["success"] == "1/2"
+
+
+def test_oracle_odometry_is_labelled_and_unknown_odometry_refused():
+    from hdlr.diagrams.pipeline import make_pipeline
+
+    scenario, config = load_case(
+        data=SMALL.replace("estimator: oracle", "estimator: oracle\n  odometry: oracle"))
+    diagram, pipeline = make_pipeline(scenario, config)
+    assert pipeline.calibrator.get_name() == "oracle_odometry_calibrator"
+    assert not diagram.HasSubsystemNamed("visual_odometry")
+    config.perception.odometry = "magic"
+    with pytest.raises(ValueError, match="visual or oracle"):
+        make_pipeline(scenario, config)

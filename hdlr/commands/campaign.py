@@ -172,20 +172,25 @@ def campaign_command(args) -> int:
     wall = time.perf_counter() - start
     table, mean = campaign_table(rows)
     estimators = sorted({str(r.get("estimator", "?")) for r in rows})
+    odometry = config.perception.odometry
     (out / "cases.json").write_text(json.dumps(rows, indent=2, default=float) + "\n")
     (out / "summary.json").write_text(json.dumps(
-        {"cases": len(rows), "seed": args.seed, "estimator": estimators, "mean": mean,
+        {"cases": len(rows), "seed": args.seed, "estimator": estimators, "odometry": odometry,
+         "mean": mean,
          "wall_time_s": wall}, indent=2) + "\n")
     note = ("ORACLE estimator: ground truth + configured noise, not a perception result. "
             if "oracle" in estimators else "")
+    if odometry == "oracle":
+        note += "ORACLE odometry: true camera pose + noise, not visual odometry. "
+
     (out / "table.md").write_text(
         f"# hdlr campaign: {len(rows)} cases, seed {args.seed}, estimator "
-        f"{', '.join(estimators)}\n\n{note}T1 = the paper's Table 1 (|Euler XYZ| orientation "
+        f"{', '.join(estimators)}, odometry {odometry}\n\n{note}T1 = the paper's Table 1 (|Euler XYZ| orientation "
         "error, last 5 s), T2 = Table 2 (calibration matching residual, mean), T3 = Table 3 "
         "(|position error| in the camera frame, last 5 s); true = peg tip to hole centre in the "
         "hole frame and peg axis to hole normal, from the simulator.\n\n" + table + "\n")
     print(table)
-    print(f"{mean['success']} succeeded, estimator {', '.join(estimators)}; wrote "
+    print(f"{mean['success']} succeeded, estimator {', '.join(estimators)}, odometry {odometry}; wrote "
           f"{out / 'table.md'}, {out / 'cases.json'} ({wall:.0f} s)")
     return 0
 
@@ -198,6 +203,8 @@ def register(subparsers) -> None:
     parser.add_argument("--scenario", default=None, help="base scenario YAML")
     parser.add_argument("--hole", type=int, default=None, help="hole index k")
     parser.add_argument("--estimator", choices=("auto", "oracle", "network"), default=None)
+    parser.add_argument("--odometry", choices=("visual", "oracle"), default=None,
+                        help="calibration camera trajectory (default: the scenario's)")
     parser.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
     parser.add_argument("--ray-address", default=None, help="run the cases as Ray tasks there")
     parser.add_argument("--quiet", action="store_true")

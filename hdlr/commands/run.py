@@ -214,6 +214,9 @@ def summarize(scenario, pipeline: Pipeline, pipeline_context, logs: RunLogs, sta
         "estimator": source,
         "estimator_note": ("ORACLE: ground truth + configured noise, not a perception result"
                            if source == "oracle" else "trained networks"),
+        "odometry": config.perception.odometry,
+        "odometry_note": ("ORACLE: true camera pose + noise, not visual odometry"
+                          if config.perception.odometry == "oracle" else "visual odometry"),
         "scenario_seed": scenario.random_seed,
         "hole_index": k,
         "hole_radial_clearance_mm": 1e3 * clearance,
@@ -492,6 +495,9 @@ def register(subparsers) -> None:
     parser.add_argument("--hole", type=int, default=None, help="hole index k (default: scenario)")
     parser.add_argument("--estimator", choices=("auto", "oracle", "network"), default=None,
                         help="pose estimator (default: the scenario's, auto = network if present)")
+    parser.add_argument("--odometry", choices=("visual", "oracle"), default=None,
+                        help="camera trajectory for the calibration (default: the scenario's, "
+                             "visual = VisualOdometry; oracle = truth + noise, labelled)")
     parser.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     parser.set_defaults(func=run_command)

@@ -73,6 +73,8 @@ def load_case_from_args(args) -> tuple[Scenario, PipelineConfig]:
         config.sequencer.hole_index = args.hole
     if args.estimator is not None:
         config.perception.estimator = args.estimator
+    if getattr(args, "odometry", None) is not None:
+        config.perception.odometry = args.odometry
     return scenario, config
 
 
@@ -106,14 +108,15 @@ def make_estimator(scenario: Scenario, config: PipelineConfig, vision: VisionSta
                            scenario.camera.height, seed=scenario.random_seed)
 
 
-class InterimMotionCalibrator(LeafSystem):
-    """INTERIM stand-in for issue 5's VisualOdometry + MotionCalibrator: the camera trajectory
-    comes from the true camera pose plus noise (an oracle VO), the matching is the real
-    `hdlr.calibration.calibrate`.
+class OracleOdometryCalibrator(LeafSystem):
+    """ORACLE odometry + the real matching, for fast control tests (``perception.odometry:
+    oracle``): the camera trajectory comes from the true camera pose plus noise instead of
+    VisualOdometry, the matching is the real `hdlr.calibration.calibrate`. Its results are
+    labelled method "oracle_odometry+<method>".
 
     .. pydrake_system::
 
-        name: InterimMotionCalibrator
+        name: OracleOdometryCalibrator
         input_ports:
         - X_BT_measured
         - X_BC_true
@@ -171,20 +174,22 @@ class InterimMotionCalibrator(LeafSystem):
         tcp = PoseTrajectory.from_poses(times, [s[1] for s in samples])
         vo = PoseTrajectory.from_poses(times, [s[2] for s in samples])
         try:
-            return calibrate(vo, tcp, self._config)
+            result = calibrate(vo, tcp, self._config)
+            return dataclasses.replace(result, method=f"oracle_odometry+{result.method}")
         except (DegenerateCalibrationError, ValueError) as error:
             from hdlr.calibration.result import CalibrationResult
             from pydrake.math import RotationMatrix
 
             nan = np.full(3, np.nan)
-            return CalibrationResult("interim", False, f"degenerate path: {error}",
+            return CalibrationResult("oracle_odometry", False, f"degenerate path: {error}",
                                      RigidTransform(), RotationMatrix(), RigidTransform(),
                                      RigidTransform(), nan, nan, 0.0)
 
 
-def add_interim_calibrator(builder, vision: VisionStation, sequencer: TaskSequencer,
-                           scenario: Scenario):
-    calibrator = builder.AddNamedSystem("interim_motion_calibrator", InterimMotionCalibrator(
+def add_oracle_odometry_calibrator(builder, vision: VisionStation, sequencer: TaskSequencer,
+                                   scenario: Scenario):
+    """The `add_calibrator` hook for ``perception.odometry: oracle``."""
+    calibrator = builder.AddNamedSystem("oracle_odometry_calibrator", OracleOdometryCalibrator(
         scenario.calibration, seed=scenario.random_seed))
     builder.Connect(vision.control.forward_kinematics.X_BT_output,
                     calibrator.X_BT_measured_input)
@@ -193,11 +198,25 @@ def add_interim_calibrator(builder, vision: VisionStation, sequencer: TaskSequen
     return calibrator, calibrator.calibration_output
 
 
+def default_calibrator(config: PipelineConfig):
+    """The `add_calibrator` hook that ``perception.odometry`` asks for."""
+    choice = config.perception.odometry
+    if choice == "oracle":
+        return add_oracle_odometry_calibrator
+    if choice == "visual":
+        from hdlr.diagrams.calibration_diagram import add_pipeline_calibrator
+
+        return add_pipeline_calibrator
+    raise ValueError(f"perception.odometry must be visual or oracle, got {choice!r}")
+
+
 def add_pipeline(builder: DiagramBuilder, scenario: Scenario, config: PipelineConfig,
                  meshcat=None, estimator=None, add_calibrator=None) -> Pipeline:
     """Adds the vision station and every stage of the pipeline to `builder`."""
+    if add_calibrator is None:
+        add_calibrator = default_calibrator(config)
     vision = add_vision_station(builder, scenario, meshcat, pose_camera=True,
-                                odometry_camera=add_calibrator is not None)
+                                odometry_camera=add_calibrator is not add_oracle_odometry_calibrator)
     control = vision.control
     plant = control.station.plant
     estimator = estimator if estimator is not None else make_estimator(scenario, config, vision)
@@ -231,8 +250,7 @@ def add_pipeline(builder: DiagramBuilder, scenario: Scenario, config: PipelineCo
     builder.Connect(control.trajectory.goal_status_output, sequencer.goal_status_input)
     builder.Connect(sequencer.X_BT_ref_output, control.trajectory.X_BT_ref_input)
 
-    calibrator, calibration = (add_calibrator or add_interim_calibrator)(
-        builder, vision, sequencer, scenario)
+    calibrator, calibration = add_calibrator(builder, vision, sequencer, scenario)
     builder.Connect(calibration, sequencer.calibration_input)
     return Pipeline(vision, estimator, pose_estimator, checker, gma, sequencer, calibrator,
                     calibration, holes[k], X_CO1_nominal, config)

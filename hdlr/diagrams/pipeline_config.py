@@ -42,6 +42,10 @@ class PerceptionConfig:
     # partly visible object) score 0.05-0.1; the consistency checks and the GMA filter are
     # what reject outliers.
     min_score: float = 0.02
+    # Camera trajectory for the motion-based calibration: "visual" (VisualOdometry on the
+    # 640x480 stream, the paper's method) or "oracle" (the true camera pose plus noise, for
+    # fast control tests; labelled as such in every output).
+    odometry: str = "visual"
     oracle: OracleNoiseConfig = dataclasses.field(default_factory=OracleNoiseConfig)
 
 

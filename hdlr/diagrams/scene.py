@@ -85,12 +85,14 @@ def _rgba(values):
 
 
 def register_visual(
-    plant, scene_graph, body, X_BG, shape, name, rgba=None, diffuse_map: str | None = None, label=None
+    plant, scene_graph, body, X_BG, shape, name, rgba=None, diffuse_map: str | None = None, label=None,
+    perception_rgba="same",
 ):
     """Registers illustration + perception geometry on a plant body with an explicit render label.
 
     Drake's MultibodyPlant would label geometry by body index; BOP needs the
     object id, so the geometry goes to SceneGraph directly under the plant's source.
+    `perception_rgba` None leaves a mesh's own materials (its MTL) to the renderer.
     Returns the GeometryId.
     """
     from pydrake.geometry import GeometryInstance, IllustrationProperties, PerceptionProperties, RenderLabel
@@ -102,7 +104,9 @@ def register_visual(
     illustration.AddProperty("phong", "diffuse", _rgba(rgba))
     scene_graph.AssignRole(plant.get_source_id(), geometry_id, illustration)
     perception = PerceptionProperties()
-    perception.AddProperty("phong", "diffuse", _rgba(rgba))
+    perception_rgba = rgba if isinstance(perception_rgba, str) else perception_rgba
+    if perception_rgba is not None:
+        perception.AddProperty("phong", "diffuse", _rgba(perception_rgba))
     if diffuse_map is not None:
         perception.AddProperty("phong", "diffuse_map", str(diffuse_map))
     perception.AddProperty("label", "id", label if label is not None else RenderLabel.kDontCare)
@@ -177,7 +181,8 @@ def add_peg_body(plant, scene_graph, name="peg", rgba=None, obj_path: Path = PEG
     from pydrake.math import RigidTransform
 
     register_visual(plant, scene_graph, body, RigidTransform(), Mesh(str(obj_path)), name,
-                    rgba or [0.85, 0.85, 0.80, 1.0], diffuse_map, RenderLabel(PEG_OBJ_ID))
+                    rgba or [0.85, 0.85, 0.80, 1.0], diffuse_map, RenderLabel(PEG_OBJ_ID),
+                    perception_rgba="same" if rgba is not None or diffuse_map is not None else None)
     return body
 
 
@@ -195,7 +200,8 @@ def add_slab_body(plant, scene_graph, name="slab", rgba=None, obj_path: Path = S
     )
     body = plant.AddRigidBody(name, model_instance_named(plant, name), inertia)
     register_visual(plant, scene_graph, body, RigidTransform(), Mesh(str(obj_path)), name,
-                    rgba or [0.70, 0.72, 0.75, 1.0], diffuse_map, RenderLabel(SLAB_OBJ_ID))
+                    rgba or [0.70, 0.72, 0.75, 1.0], diffuse_map, RenderLabel(SLAB_OBJ_ID),
+                    perception_rgba="same" if rgba is not None or diffuse_map is not None else None)
     return body
 
 

@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: install
-	$(BIN)/hdlr move --out $(OUT)
+	$(BIN)/hdlr run --out $(OUT)
 
 test: install
 	$(BIN)/python -m pytest -q tests --nbmake notebooks

@@ -24,6 +24,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--images-per-chunk", type=int, default=50, help="images per scene folder / task")
     parser.add_argument("--retries", type=int, default=1, help="times a failed chunk is tried again")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--approach-probability", type=float, default=None,
+                        help="fraction of approach views: the slab right behind the peg tip, as while "
+                             "aligning positions (default: DatasetConfig's)")
     parser.set_defaults(func=run)
     return parser
 
@@ -35,6 +38,8 @@ def run(args) -> int:
         images=args.images, seed=args.seed, width=args.width, height=args.height,
         images_per_chunk=args.images_per_chunk,
     )
+    if args.approach_probability is not None:
+        config.approach_probability = args.approach_probability
     if args.retries < 0:
         raise ValueError("--retries must be >= 0")
     report = generate_dataset(

@@ -271,7 +271,14 @@ def _calibration_summary(result, logs: RunLogs, start_time) -> dict:
         i = int(np.searchsorted(np.array(logs.t), start_time))
         i = min(i, len(logs.t) - 1)
         R_true = logs.X_BT_true[i].rotation()  # the camera is the tcp frame: R_BC = R_BT_true
+        # Against the kinematic camera pose (what the matching recovers: the rotation eq:psm5
+        # needs, hdlr.calibration.matching.kinematic_camera_pose) and against the true camera
+        # pose, which differs by the boom's bending rotation.
+        out["camera_rotation_error_deg"] = vc.rotation_angle_deg(
+            result.R_BC, logs.X_BT_measured[i].rotation())
         out["true_camera_rotation_error_deg"] = vc.rotation_angle_deg(result.R_BC, R_true)
+        out["bending_rotation_deg"] = vc.rotation_angle_deg(
+            logs.X_BT_measured[i].rotation(), R_true)
     return out
 
 
@@ -436,7 +443,10 @@ def write_report(summary: dict, files: list[str], out: Path) -> None:
               f"- depth error against z_o: {summary['true_depth_error_mm']:.2f} mm",
               f"- peg axis to hole normal: {summary['true_orientation_error_deg']:.3f} deg",
               f"- camera rotation error of the calibration: "
-              f"{cal.get('true_camera_rotation_error_deg', math.nan):.3f} deg",
+              f"{cal.get('camera_rotation_error_deg', math.nan):.3f} deg against the kinematic "
+              f"camera pose, {cal.get('true_camera_rotation_error_deg', math.nan):.3f} deg against "
+              f"the true one (the boom bends by {cal.get('bending_rotation_deg', math.nan):.3f} deg)",
+              f"- odometry: {summary.get('odometry_note', '?')}",
               f"- GMA: weight {summary['gma']['weight']:g}, mean lag "
               f"{summary['gma']['mean_lag_s']:.2f} s, measured lag "
               f"{summary['gma'].get('measured_lag_s', math.nan):.2f} s", ""]

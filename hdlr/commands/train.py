@@ -2,7 +2,9 @@
 
 Progress goes to stdout, a checkpoint (model, optimiser, epoch, elapsed time) is written to
 `--out/<name>.ckpt` after every epoch and `--resume` continues from it; the final weights (fp16,
-with their configs) are `--out/<name>.pt`, the file `hdlr.perception.estimator` loads.
+with their configs) are `--out/<name>.pt`, the file `hdlr.perception.estimator` loads. `--init` starts
+from such a weights file (e.g. the shipped one) with a fresh optimiser and schedule: fine-tuning.
+Several `--dataset` folders are used together (each one's crops are cached separately in `--out`).
 """
 
 import argparse
@@ -23,7 +25,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument("network", choices=["detector", "pose"], help="what to train")
     parser.add_argument("--object", choices=sorted(OBJECTS), help="the pose network's object (pose only)")
-    parser.add_argument("--dataset", required=True, help="BOP dataset folder made by `hdlr dataset`")
+    parser.add_argument("--dataset", required=True, nargs="+",
+                        help="BOP dataset folder(s) made by `hdlr dataset`, used together")
     parser.add_argument("--out", required=True, help="folder for the cache, checkpoints, log and weights")
     parser.add_argument("--epochs", type=int, default=30, help="epochs (the time limit may stop earlier)")
     parser.add_argument("--max-minutes", type=float, default=45.0, help="training time limit in minutes")
@@ -33,6 +36,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the machine is shared)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--resume", action="store_true", help="continue from --out/<name>.ckpt")
+    parser.add_argument("--init", default=None,
+                        help="start from this weights file (.pt written by hdlr train; fine-tuning)")
     parser.set_defaults(func=run)
     return parser
 
@@ -44,8 +49,12 @@ def run(args) -> int:
 
     if args.network == "pose" and not args.object:
         raise ValueError("train: pose needs --object peg|slab")
-    if not Path(args.dataset).is_dir():
-        raise FileNotFoundError(f"train: dataset folder {args.dataset} does not exist (make one with `hdlr dataset`)")
+    args.dataset = [args.dataset] if isinstance(args.dataset, str) else list(args.dataset)
+    for folder in args.dataset:
+        if not Path(folder).is_dir():
+            raise FileNotFoundError(f"train: dataset folder {folder} does not exist (make one with `hdlr dataset`)")
+    if args.init and args.resume:
+        raise ValueError("train: --init and --resume exclude each other")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(max(1, args.threads))
@@ -76,8 +85,8 @@ def _detector_setup(args, out, config, log):
     from hdlr.perception.training import detector_batches, load_or_prepare, prepare_detector_data, split_indices
 
     net_config = DetectorConfig()
-    data = load_or_prepare(out / "detector_data.npz",
-                           lambda: prepare_detector_data(args.dataset, net_config.obj_ids, net_config.focal_px, log))
+    data = _prepare_all(args.dataset, out, "detector_data", load_or_prepare,
+                        lambda folder: prepare_detector_data(folder, net_config.obj_ids, net_config.focal_px, log))
     train_idx, val_idx = split_indices(len(data["image"]), config.validation_fraction, config.seed)
     log(f"{len(train_idx)} training / {len(val_idx)} validation images of {data['image'].shape[1:3]}")
     return {
@@ -97,20 +106,20 @@ def _pose_setup(args, out, config, log):
 
     obj_id = OBJECTS[args.object]
     code_config = SurfaceCodeConfig(bits=args.bits)
-    vertices, faces = bop.load_model(args.dataset, obj_id)
+    vertices, faces = bop.load_model(args.dataset[0], obj_id)
     codes = build_surface_codes(vertices, faces, code_config)
     net_config = PoseNetworkConfig(bits=args.bits)
-    data = load_or_prepare(
-        out / f"pose_{args.object}_b{args.bits}_data.npz",
-        lambda: prepare_pose_data(args.dataset, obj_id, codes, net_config.crop_size, net_config.output_size, config, log),
-    )
+    data = _prepare_all(
+        args.dataset, out, f"pose_{args.object}_b{args.bits}_data", load_or_prepare,
+        lambda folder: prepare_pose_data(folder, obj_id, codes, net_config.crop_size, net_config.output_size, config, log),
+        index_key="image_index")
     images = np.unique(data["image_index"])
     train_img, val_img = split_indices(len(images), config.validation_fraction, config.seed)
     val_set = set(images[val_img].tolist())
     is_val = np.array([i in val_set for i in data["image_index"]])
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     log(f"{len(train_idx)} training / {len(val_idx)} validation crops, {args.bits} bits")
-    info = bop.load_models_info(args.dataset)[obj_id]
+    info = bop.load_models_info(args.dataset[0])[obj_id]
     return {
         "model": make_pose_network(net_config), "net_config": net_config,
         "loss": lambda o, *t: zebrapose_loss(*o, *t),
@@ -141,6 +150,16 @@ def _train(setup, args, out, name, config, log) -> int:
         optimizer.load_state_dict(ckpt["optimizer"])
         state = ckpt["state"]
         log(f"resumed at epoch {state['epoch']}, {state['elapsed'] / 60:.1f} min trained")
+    elif args.init:
+        from hdlr.perception.estimator import load_weights
+
+        payload = load_weights(Path(args.init))
+        if payload.get("network_config") != asdict(setup["net_config"]):
+            raise ValueError(f"train: --init {args.init} has network config {payload.get('network_config')}, "
+                             f"this training builds {asdict(setup['net_config'])}")
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v
+                               for k, v in payload["state_dict"].items()})
+        log(f"initialised from {args.init} ({payload.get('training', {}).get('epochs', '?')} epochs trained)")
     budget = config.max_minutes * 60.0
     start = time.monotonic() - state["elapsed"]
 
@@ -171,6 +190,25 @@ def _train(setup, args, out, name, config, log) -> int:
     log(f"done: {state['epoch']} epochs in {state['elapsed'] / 60:.1f} min -> {out / (name + '.pt')}")
     (out / f"{name}_history.json").write_text(json.dumps(state["history"], indent=1))
     return 0
+
+
+def _prepare_all(folders, out, stem, load_or_prepare, prepare, index_key=None) -> dict:
+    """The prepared arrays of every dataset folder (each cached as <stem>[_<folder>].npz in
+    `out`), concatenated; `index_key` (image numbers) is offset so images stay distinct."""
+    import numpy as np
+
+    parts = []
+    for i, folder in enumerate(folders):
+        name = stem if i == 0 and len(folders) == 1 else f"{stem}_{Path(folder).resolve().name}"
+        parts.append(load_or_prepare(out / f"{name}.npz", lambda folder=folder: prepare(folder)))
+    if len(parts) == 1:
+        return parts[0]
+    offset = 0
+    for part in parts:
+        if index_key is not None:
+            part[index_key] = part[index_key] + offset
+            offset = int(part[index_key].max()) + 1
+    return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
 
 
 def _save_weights(path, model, setup, state, config):

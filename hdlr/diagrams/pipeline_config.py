@@ -32,8 +32,10 @@ class PerceptionConfig:
     period_s: float = 0.3
     # Time from the image to the published estimate (s); the paper's mean inference time.
     latency_s: float = 0.306
-    # "auto" (the trained networks when their weights exist, else the oracle), "network", "oracle".
-    estimator: str = "auto"
+    # "network" (the shipped trained networks; missing or corrupt weights are an error naming
+    # the file and its training command), "oracle" (ground truth + noise, labelled in every
+    # output) or "auto" (the networks when their weights load, else the oracle).
+    estimator: str = "network"
     # Refine the networks' RGB poses with the depth image (the RGB-only poses of the shipped
     # weights are short of the floors; see hdlr/models/weights/README.md).
     depth_refine: bool = True

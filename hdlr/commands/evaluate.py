@@ -13,6 +13,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--dataset", required=True, help="BOP dataset folder (render a fresh one with `hdlr dataset`)")
     parser.add_argument("--out", required=True, help="output folder for results.csv and metrics.json")
     parser.add_argument("--split", default="train_pbr", help="split folder inside the dataset")
+    parser.add_argument("--rgb-refine", action=argparse.BooleanOptionalAction, default=None,
+                        help="refine the PnP poses on the image's edges (RGB only, before any depth refinement; "
+                             "default: PipelineConfig.rgb_refine)")
     parser.add_argument("--depth-refine", action="store_true", help="refine the RGB poses with the depth image")
     parser.add_argument("--depth-method", choices=["auto", "ray", "fit", "icp"], default="auto",
                         help="depth refinement: ray scaling only; then a plane (slab) / cylinder (peg) fit; "
@@ -29,12 +32,14 @@ def run(args) -> int:
     from hdlr.perception.evaluation import evaluate_pipeline, write_results
 
     config = PipelineConfig(depth_refine=args.depth_refine, threads=args.threads)
+    if args.rgb_refine is not None:
+        config.rgb_refine = args.rgb_refine
     config.depth.method = args.depth_method
     pipeline = PoseEstimatorPipeline.load(args.weights or WEIGHTS_DIR, config)
     result = evaluate_pipeline(pipeline, args.dataset, args.split, args.max_images,
                                progress=lambda m: print(f"evaluate: {m}", flush=True))
     extra = {"dataset": str(args.dataset), "split": args.split, "weights": str(args.weights or WEIGHTS_DIR),
-             "depth_refine": args.depth_refine, "depth_method": args.depth_method if args.depth_refine else None,
+             "rgb_refine": config.rgb_refine, "depth_refine": args.depth_refine, "depth_method": args.depth_method if args.depth_refine else None,
              "estimator": "zebrapose-cpu (not the oracle)"}
     csv_path, metrics_path = write_results(result, args.out, extra)
     for name, m in result.metrics.items():

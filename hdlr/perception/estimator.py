@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from hdlr.perception.depth_refinement import DepthRefinementConfig, Primitive, refine_pose_with_depth
+from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, object_edges, refine_pose_with_edges
 from hdlr.perception.pose_solver import PnpConfig, SquareCrop, correspondences_from_codes, solve_pnp
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "models" / "weights"
@@ -55,6 +56,12 @@ class PipelineConfig:
     # Detections scoring less are "no detection" (on the validation render data/val720 the lowest
     # correct peg detection scored 0.19, the lowest slab one 0.70).
     detection_threshold: float = 0.1
+    # Refine the PnP pose on the image's edges (RGB only, model contours; edge_refinement.py). Runs
+    # before depth refinement, which then starts from the edge-refined pose. On by default: on
+    # data/test720 it takes the RGB-only medians under the issue's floors and does not hurt the depth
+    # mode (docs/perception.md); it costs about 10-15 ms per object.
+    rgb_refine: bool = True
+    edges: EdgeRefinementConfig = field(default_factory=EdgeRefinementConfig)
     # Refine the RGB pose with the depth image (when one is given).
     depth_refine: bool = False
     depth: DepthRefinementConfig = field(default_factory=DepthRefinementConfig)
@@ -74,11 +81,12 @@ class PoseEstimate:
     inliers: int = 0
     inlier_ratio: float = 0.0
     reason: str = ""
-    # What produced it: "zebrapose-cpu" (optionally "+depth") or "oracle: ground truth + noise".
+    # What produced it: "zebrapose-cpu" (optionally "+edges", "+depth") or "oracle: ground truth + noise".
     source: str = SOURCE_NETWORK
     detection_box: tuple | None = None
     detection_score: float = 0.0
     depth_refined: bool = False
+    edge_refined: bool = False
     # Visible-mask pixels (image coordinates) the pose came from, for drawing and depth refinement.
     mask_uv: np.ndarray | None = field(default=None, repr=False)
 
@@ -147,6 +155,7 @@ class PoseEstimatorPipeline:
         self._models = models or {}  # obj_id -> (vertices mm, faces): for depth refinement and drawing
         self._raycasters = {}
         self._icp_targets = {}
+        self._edge_models = {}
 
     @classmethod
     def load(cls, weights_dir: Path, config: PipelineConfig | None = None) -> "PoseEstimatorPipeline":
@@ -176,6 +185,12 @@ class PoseEstimatorPipeline:
 
             self._models[obj_id] = load_ply(BOP_MODELS_DIR / f"obj_{obj_id:06d}.ply")
         return self._models[obj_id]
+
+    def _edges(self, obj_id):
+        """The object's contour-edge model for edge refinement."""
+        if obj_id not in self._edge_models:
+            self._edge_models[obj_id] = object_edges(obj_id)
+        return self._edge_models[obj_id]
 
     def _raycaster(self, obj_id):
         if obj_id not in self._raycasters:
@@ -222,7 +237,7 @@ class PoseEstimatorPipeline:
         depth_mm = None
         if self.config.depth_refine and depth_m is not None:
             depth_mm = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0) * 1000.0
-        results = {}
+        results, maps = {}, {}
         for obj_id in ids:
             det = detections.get(obj_id)
             if det is None or det.score < self.config.detection_threshold:
@@ -232,10 +247,16 @@ class PoseEstimatorPipeline:
                 continue
             x, y, bw, bh = det.box_xywh
             box_w = (s * (x + 0.5) - 0.5, s * (y + 0.5) - 0.5, bw * s, bh * s)
-            results[obj_id] = self._estimate_object(obj_id, det, working, K_w, s, box_w, K, depth_mm)
-        return results
+            maps[obj_id] = self._network_maps(obj_id, working, box_w)
+        for obj_id, (crop, mask_prob, code_prob) in maps.items():
+            # Edge refinement skips contour samples that another object's mask covers.
+            others = [MaskSampler.from_crop(m[1], m[0], s) for i, m in maps.items() if i != obj_id] if self.config.rgb_refine else []
+            results[obj_id] = self._estimate_object(obj_id, detections[obj_id], crop, mask_prob, code_prob, K_w, s, K,
+                                                    depth_mm, rgb, others)
+        return {i: results[i] for i in ids}
 
-    def _estimate_object(self, obj_id, det, working, K_w, s, box_w, K, depth_mm):
+    def _network_maps(self, obj_id, working, box_w):
+        """(crop, mask probabilities (n, n), code bit probabilities (bits, n, n)) of the object's pose network."""
         import torch
 
         network = self.pose_networks[obj_id]
@@ -244,8 +265,9 @@ class PoseEstimatorPipeline:
         image = torch.from_numpy(crop.cut(working, n_in)).permute(2, 0, 1).float().div_(255.0)[None]
         with torch.no_grad():
             mask_logits, code_logits = network(image)
-        mask_prob = torch.sigmoid(mask_logits[0, 0]).numpy()
-        code_prob = torch.sigmoid(code_logits[0]).numpy()
+        return crop, torch.sigmoid(mask_logits[0, 0]).numpy(), torch.sigmoid(code_logits[0]).numpy()
+
+    def _estimate_object(self, obj_id, det, crop, mask_prob, code_prob, K_w, s, K, depth_mm, rgb=None, others=()):
         uv_w, p_M, _ = correspondences_from_codes(mask_prob, code_prob, crop, self.leaf_centroids[obj_id], self.config.pnp)
         pnp = solve_pnp(uv_w, p_M, K_w, self.config.pnp)
         base = dict(detection_box=det.box_xywh, detection_score=det.score)
@@ -256,7 +278,12 @@ class PoseEstimatorPipeline:
         if depth_mm is not None:
             # Depth refinement wants the mask at the depth image's full resolution, not the 64 x 64 grid.
             uv = _full_resolution_mask(mask_prob, crop, s, depth_mm.shape, self.config.pnp.mask_threshold)
-        source, refined = SOURCE_NETWORK, False
+        source, refined, edge_refined = SOURCE_NETWORK, False, False
+        if self.config.rgb_refine and rgb is not None:
+            edge = refine_pose_with_edges(R, t, rgb, K, self._edges(obj_id), self.config.edges,
+                                          MaskSampler.from_crop(mask_prob, crop, s), others)
+            R, t, edge_refined = edge.R_CM, edge.t_CM_mm, edge.applied
+            source += "+edges" if edge_refined else ""
         if depth_mm is not None:
             method = self.config.depth.method_for(obj_id)
             extra = self._icp_target(obj_id) if method == "icp" else (None, None)
@@ -270,7 +297,7 @@ class PoseEstimatorPipeline:
         R = _orthonormal(R)
         X_CO = RigidTransform(RotationMatrix(R), t / 1000.0)
         return PoseEstimate(obj_id, X_CO, float(det.score * pnp.inlier_ratio), pnp.inliers, pnp.inlier_ratio,
-                            source=source, depth_refined=refined, mask_uv=uv, **base)
+                            source=source, depth_refined=refined, edge_refined=edge_refined, mask_uv=uv, **base)
 
 
 def _full_resolution_mask(mask_prob, crop_w: SquareCrop, s: float, shape, threshold: float):

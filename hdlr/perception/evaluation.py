@@ -145,7 +145,8 @@ def evaluate_pipeline(pipeline, dataset_dir, split: str = "train_pbr", max_image
             if not target:
                 continue
             record = {"scene_id": sample.scene_id, "im_id": sample.im_id, "ok": est.ok, "reason": est.reason,
-                      "visib_fract": gt_info["visib_fract"]}
+                      "visib_fract": gt_info["visib_fract"], "edge_refined": bool(getattr(est, "edge_refined", False)),
+                      "depth_refined": bool(getattr(est, "depth_refined", False))}
             if est.ok:
                 R_e = est.X_CO.rotation().matrix()
                 t_e = est.X_CO.translation() * 1000.0
@@ -178,7 +179,9 @@ def summarize(records: list, diameter: float, width: int, symmetric: bool) -> di
     mssd = np.array([r["mssd"] if r["ok"] else inf for r in records])
     mspd = np.array([r["mspd"] if r["ok"] else inf for r in records])
     add = np.array([(r["adds"] if symmetric else r["add"]) if r["ok"] else inf for r in records])
-    out = {"targets": n, "estimates": len(ok), "no_estimate_reasons": _count(r["reason"] for r in records if not r["ok"])}
+    out = {"targets": n, "estimates": len(ok), "no_estimate_reasons": _count(r["reason"] for r in records if not r["ok"]),
+           "edge_refined": sum(bool(r.get("edge_refined")) for r in ok),
+           "depth_refined": sum(bool(r.get("depth_refined")) for r in ok)}
     if n == 0:
         return out
     mssd_recalls = [float(np.mean(mssd < t * diameter)) for t in MSSD_THRESHOLDS]

@@ -1,0 +1,488 @@
+"""RGB-only, model-based edge refinement of a pose (a RAPID / moving-edges contour tracker).
+
+From the current pose the model's visible contour edges are projected and sampled every few pixels:
+- peg (O1): the two silhouette generators of the shaft and the silhouette parts of the three rims
+  (back face, shaft/chamfer, chamfer/tip face);
+- slab (O2): the outer rectangle of the front face, the back rectangle's edges where a side face is
+  seen (silhouette), and the front rims of the holes.
+An edge of the convex parts is visible when one of its two faces faces the camera. Samples outside
+the image, whose face side the pose network's mask does not call the object's, or that another
+object's mask covers, are dropped. Each sample searches along its image normal (+-N px, 1 px steps,
+full resolution) for the strongest colour-gradient edge whose direction matches the normal (with a
+mild prior towards the prediction), located to subpixel by a parabola. A robust (Tukey IRLS)
+Levenberg-Marquardt step of the 6D pose then minimises the point-to-edge-line distances along the
+normals; matches are redone at the new pose, coarse to fine (N, N/2, N/4). The peg's spin about its
+axis is not a parameter (5 DOF), so its symmetry is harmless.
+
+Guards: too few matches, a jump beyond the limits, or fewer samples on an edge (within
+`support_px`) at the result than at the input keep the input pose (`applied=False`, with the reason).
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class EdgeRefinementConfig:
+    """Settings of the edge refinement (pixels of the full-resolution image)."""
+
+    # Search range along each sample's normal at the first level; the levels halve it (not below min):
+    # 16, 8, 4, 3 px (chosen on data/val720 against 12/6/3 with two matchings per level: as good, faster).
+    search_px: float = 16.0
+    levels: int = 4
+    min_search_px: float = 3.0
+    # Re-projections (new matches) per level, and robust Gauss-Newton steps per matching.
+    matches_per_level: int = 1
+    steps_per_match: int = 3
+    # Distance between contour samples along the projected edges, widened so that there are at most
+    # about `max_samples` (speed).
+    sample_step_px: float = 4.0
+    max_samples: int = 250
+    # Weakest edge taken (directional colour derivative, intensity levels per pixel; a step of 2x this).
+    min_gradient: float = 6.0
+    # The edge's gradient must be within acos(this) of the predicted normal (26 deg; 0.9 against 0.8
+    # on data/val720: slightly better).
+    min_direction_cos: float = 0.9
+    # Prior on the edge's offset from the prediction: a Gaussian of this times the search range.
+    distance_sigma: float = 1.0
+    # Colour gradient (all three channels) or grayscale.
+    color: bool = True
+    # Tukey constant (times the robust residual scale) and the least residual scale (px).
+    tukey_c: float = 4.685
+    min_scale_px: float = 0.5
+    # Levenberg-Marquardt damping (relative to the normal matrix' diagonal).
+    damping: float = 1e-3
+    # Fewest matched samples, absolute and as a fraction of the visible ones.
+    min_matches: int = 20
+    min_match_fraction: float = 0.2
+    # A refinement moving the pose further than this is rejected.
+    max_translation_mm: float = 100.0
+    max_rotation_deg: float = 20.0
+    # A sample "is on an edge" when an edge lies within this (px): the result must have at least as many.
+    support_px: float = 1.5
+    # Mask tests: the face side is probed this far (px, at least one mask cell) from the edge.
+    mask_offset_px: float = 3.0
+    mask_threshold: float = 0.5
+
+    def search_ranges(self) -> list:
+        return [max(self.min_search_px, self.search_px / 2 ** k) for k in range(max(1, self.levels))]
+
+
+@dataclass
+class EdgeRefinementResult:
+    R_CM: np.ndarray
+    t_CM_mm: np.ndarray
+    applied: bool
+    matches: int = 0
+    support_before: float = 0.0
+    support_after: float = 0.0
+    reason: str = ""
+
+
+class MaskSampler:
+    """Bilinear look-up of a network's mask probability map (n x n) at full-resolution image points."""
+
+    def __init__(self, prob: np.ndarray, affine: np.ndarray):
+        self.prob = np.asarray(prob, dtype=np.float32)
+        self.affine = np.asarray(affine, dtype=np.float64)  # 2x3: image pixel -> mask pixel
+        self.cell_px = 1.0 / max(abs(self.affine[0, 0]), 1e-9)
+
+    @classmethod
+    def from_crop(cls, prob, crop_w, s: float) -> "MaskSampler":
+        """The map of a crop `crop_w` (a SquareCrop of the working image, scaled s from the full image)."""
+        n = np.asarray(prob).shape[-1]
+        to_working = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
+        return cls(prob, crop_w.affine(n) @ to_working)
+
+    def __call__(self, uv: np.ndarray) -> np.ndarray:
+        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        q = uv @ self.affine[:, :2].T + self.affine[:, 2]
+        out = cv2.remap(self.prob, q[:, 0].astype(np.float32)[None], q[:, 1].astype(np.float32)[None],
+                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+        return out.reshape(-1)
+
+
+def _circle(radius, z, count, centre=(0.0, 0.0)):
+    phi = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
+    c, s = np.cos(phi), np.sin(phi)
+    P = np.stack([centre[0] + radius * c, centre[1] + radius * s, np.full(count, z)], axis=1)
+    T = np.stack([-s, c, np.zeros(count)], axis=1)
+    radial = np.stack([c, s, np.zeros(count)], axis=1)
+    return P, T, radial
+
+
+def _count(length_px, step_px, lo, hi):
+    return int(np.clip(np.ceil(length_px / max(step_px, 0.5)), lo, hi))
+
+
+class EdgeSamples:
+    """Samples of a convex model's edges (model frame, mm): points P, 3D tangents T, and per sample
+    the two faces meeting there: outward normals nA, nB and directions DA, DB from the edge into
+    each face. A sample is visible when exactly one face faces the camera (a silhouette), or both
+    where `crease` is set (a crease between two seen faces, e.g. the slab's front rim)."""
+
+    def __init__(self, parts):
+        if parts:
+            P, T, nA, nB, DA, DB, crease = (np.concatenate(x) for x in zip(*parts))
+        else:
+            P = T = nA = nB = DA = DB = np.zeros((0, 3))
+            crease = np.zeros(0, bool)
+        self.P, self.T, self.nA, self.nB, self.DA, self.DB, self.crease = P, T, nA, nB, DA, DB, crease.astype(bool)
+
+    @staticmethod
+    def part(P, T, nA, nB, DA, DB, crease: bool):
+        n = len(P)
+        full = lambda a: np.broadcast_to(np.asarray(a, dtype=np.float64), (n, 3))  # noqa: E731
+        return P, full(T), full(nA), full(nB), full(DA), full(DB), np.full(n, crease)
+
+    def visible(self, camera_M):
+        """(P, T, D) of the samples visible from the camera centre (model frame); D into the seen face."""
+        v = camera_M - self.P
+        fa = np.einsum("ij,ij->i", self.nA, v) > 0
+        fb = np.einsum("ij,ij->i", self.nB, v) > 0
+        keep = (fa != fb) | (fa & fb & self.crease)
+        D = np.where(fa[:, None], self.DA, self.DB)
+        return self.P[keep], self.T[keep], D[keep]
+
+
+class ObjectEdges:
+    """A model's contour edges: `prepare` samples them for a pose (density: every `step_px` at that
+    pose), `samples` gives the visible ones at a (nearby) pose as (P_M, T_M, D_M): points, 3D
+    tangents and the direction (in the face) towards the seen face next to the edge."""
+
+    # Rotation centre (model frame, mm) of the pose update and the continuous symmetry axis (or None).
+    centre_M = np.zeros(3)
+    symmetry_axis_M = None
+
+    def prepare(self, R, t, K, step_px):
+        raise NotImplementedError
+
+    def samples(self, prepared, R, t):
+        return prepared.visible(-R.T @ t)
+
+
+class PegEdges(ObjectEdges):
+    """The peg: shaft generators (where viewing rays graze the cylinder, recomputed per pose) and
+    the silhouette parts of the tip-face, chamfer and back-face rims."""
+
+    symmetry_axis_M = np.array([0.0, 0.0, 1.0])
+
+    def __init__(self, radius_mm=20.0, length_mm=280.0, chamfer_mm=4.0):
+        self.r, self.L, self.c = float(radius_mm), float(length_mm), float(chamfer_mm)
+        self.centre_M = np.array([0.0, 0.0, -self.L / 2])
+
+    @classmethod
+    def from_geometry(cls, peg=None):
+        from hdlr.models.objects import PegGeometry
+
+        peg = peg or PegGeometry()
+        return cls(peg.diameter / 2 * 1000.0, peg.length * 1000.0, peg.chamfer * 1000.0)
+
+    def prepare(self, R, t, K, step_px):
+        r, L, ch = self.r, self.L, self.c
+        f = float(K[0, 0])
+        depth = max(float((R @ self.centre_M + t)[2]), 1.0)
+        n = _count(2 * np.pi * r * f / depth, step_px, 24, 180)
+        s2 = np.sqrt(0.5)
+        ez = np.array([0.0, 0.0, 1.0])
+        parts = []
+        for radius, z, kind in ((r - ch, 0.0, "tip"), (r, -ch, "chamfer"), (r, -L, "back")):
+            P, T, radial = _circle(radius, z, n)
+            cone = (radial + ez) * s2
+            if kind == "tip":
+                parts.append(EdgeSamples.part(P, T, ez, cone, -radial, (radial - ez) * s2, False))
+            elif kind == "chamfer":
+                parts.append(EdgeSamples.part(P, T, radial, cone, -ez, (ez - radial) * s2, False))
+            else:
+                parts.append(EdgeSamples.part(P, T, radial, -ez, ez, -radial, False))
+        z0, z1 = R @ [0, 0, -L] + t, R @ [0, 0, -ch] + t
+        length = np.linalg.norm(z0[:2] / max(z0[2], 1) - z1[:2] / max(z1[2], 1)) * f
+        z = np.linspace(-L + 1.0, -ch - 0.5, _count(length, step_px, 4, 200))
+        return EdgeSamples(parts), z
+
+    def samples(self, prepared, R, t):
+        rims, z = prepared
+        cam = -R.T @ t
+        P, T, D = rims.visible(cam)
+        rho = np.hypot(cam[0], cam[1])
+        if rho <= self.r * 1.001:  # looking along the axis: no generators
+            return P, T, D
+        alpha, beta = np.arctan2(cam[1], cam[0]), np.arccos(self.r / rho)
+        n = len(z)
+        phi = np.repeat([alpha + beta, alpha - beta], n)
+        radial = np.stack([np.cos(phi), np.sin(phi), np.zeros(2 * n)], axis=1)
+        G = np.column_stack([self.r * radial[:, :2], np.tile(z, 2)])
+        Tg = np.broadcast_to([0.0, 0.0, 1.0], G.shape)
+        return np.vstack([P, G]), np.vstack([T, Tg]), np.vstack([D, -radial])
+
+
+class SlabEdges(ObjectEdges):
+    """The slab: the front face's outer rectangle (silhouette or crease with a seen side face), the
+    back rectangle's edges where only the side face is seen (silhouette), the holes' front rims."""
+
+    def __init__(self, width_mm=400.0, height_mm=300.0, thickness_mm=20.0, holes=()):
+        self.w, self.h, self.d = float(width_mm), float(height_mm), float(thickness_mm)
+        self.holes = [(float(x), float(y), float(r)) for x, y, r in holes]  # centre x, y, radius (mm)
+        self.centre_M = np.zeros(3)
+
+    @classmethod
+    def from_geometry(cls, slab=None):
+        from hdlr.models.objects import SlabGeometry
+
+        slab = slab or SlabGeometry()
+        holes = [(x * 1000.0, y * 1000.0, d / 2 * 1000.0) for (x, y), d in zip(slab.hole_centres_xy, slab.hole_diameters)]
+        return cls(slab.width * 1000.0, slab.height * 1000.0, slab.thickness * 1000.0, holes)
+
+    def prepare(self, R, t, K, step_px):
+        f = float(K[0, 0])
+        depth = max(float(t[2]), 1.0)
+        hw, hh = self.w / 2, self.h / 2
+        front, back = np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 1.0])
+        parts = []
+        # The four sides: (a corner, the edge direction, the side face's outward normal).
+        sides = [((-hw, -hh), (1.0, 0.0), (0.0, -1.0)), ((hw, -hh), (0.0, 1.0), (1.0, 0.0)),
+                 ((hw, hh), (-1.0, 0.0), (0.0, 1.0)), ((-hw, hh), (0.0, -1.0), (-1.0, 0.0))]
+        for (x0, y0), (dx, dy), (nx, ny) in sides:
+            length = self.w if dx else self.h
+            s = np.linspace(0.01, 0.99, _count(length * f / depth, step_px, 8, 300)) * length
+            side, inward = np.array([nx, ny, 0.0]), np.array([-nx, -ny, 0.0])
+            for z, face, crease in ((0.0, front, True), (self.d, back, False)):
+                P = np.stack([x0 + dx * s, y0 + dy * s, np.full(len(s), z)], axis=1)
+                parts.append(EdgeSamples.part(P, (dx, dy, 0.0), face, side, inward, -face, crease))
+        for x, y, radius in self.holes:
+            P, T, radial = _circle(radius, 0.0, _count(2 * np.pi * radius * f / depth, step_px, 16, 120), (x, y))
+            parts.append(EdgeSamples.part(P, T, front, -radial, radial, back, True))
+        return EdgeSamples(parts)
+
+
+def object_edges(obj_id: int) -> ObjectEdges:
+    return PegEdges.from_geometry() if obj_id == 1 else SlabEdges.from_geometry()
+
+
+def _project(P_M, R, t, K):
+    X = P_M @ R.T + t
+    Z = X[:, 2]
+    uv = X[:, :2] / np.maximum(Z, 1e-6)[:, None] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    return X, uv
+
+
+def _image_directions(X, dirs_C, K):
+    """Image directions (unit, (M, 2)) of 3D directions dirs_C at camera points X."""
+    Z = np.maximum(X[:, 2], 1e-6)
+    du = K[0, 0] * (dirs_C[:, 0] - X[:, 0] / Z * dirs_C[:, 2]) / Z
+    dv = K[1, 1] * (dirs_C[:, 1] - X[:, 1] / Z * dirs_C[:, 2]) / Z
+    d = np.stack([du, dv], axis=1)
+    norm = np.linalg.norm(d, axis=1)
+    return d / np.maximum(norm, 1e-12)[:, None], norm
+
+
+class _Gradient:
+    """Sobel derivatives of the image in a window, sampled bilinearly."""
+
+    def __init__(self, image, window, color: bool):
+        x0, y0, x1, y1 = window
+        roi = image[y0:y1, x0:x1]
+        if not color and roi.ndim == 3:
+            roi = cv2.cvtColor(roi, cv2.COLOR_RGB2GRAY)
+        roi = np.ascontiguousarray(roi, dtype=np.float32)
+        self.gx = cv2.Sobel(roi, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+        self.gy = cv2.Sobel(roi, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+        self.origin = np.array([x0, y0], dtype=np.float64)
+        self.peak = float(max(np.abs(self.gx).max(initial=0.0), np.abs(self.gy).max(initial=0.0)))
+
+    def sample(self, q):
+        """(gx, gy) at points q (..., 2) in image pixels, each (..., channels)."""
+        shape = q.shape[:-1]
+        mx = (q[..., 0] - self.origin[0]).astype(np.float32).reshape(1, -1)
+        my = (q[..., 1] - self.origin[1]).astype(np.float32).reshape(1, -1)
+        gx = cv2.remap(self.gx, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        gy = cv2.remap(self.gy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return gx.reshape(*shape, -1), gy.reshape(*shape, -1)
+
+
+def _search(grad: _Gradient, uv, normals, search_px, config):
+    """(offset along the normal (M,), found (M,) bool) of the best edge within +-search_px."""
+    N = int(np.ceil(search_px))
+    k = np.arange(-N, N + 1, dtype=np.float64)
+    q = uv[:, None, :] + k[None, :, None] * normals[:, None, :]
+    gx, gy = grad.sample(q)
+    dn = gx * normals[:, None, 0:1] + gy * normals[:, None, 1:2]
+    s = np.sum(dn * dn, axis=-1)
+    g2 = np.sum(gx * gx + gy * gy, axis=-1)
+    good = (s >= config.min_gradient ** 2) & (s >= config.min_direction_cos ** 2 * g2)
+    good[:, 1:-1] &= (s[:, 1:-1] >= s[:, :-2]) & (s[:, 1:-1] >= s[:, 2:])
+    good[:, 0] = good[:, -1] = False
+    good &= np.abs(k)[None, :] <= search_px
+    score = np.where(good, s * np.exp(-0.5 * (k / (config.distance_sigma * max(search_px, 1e-6))) ** 2)[None, :], -1.0)
+    best = np.argmax(score, axis=1)
+    rows = np.arange(len(uv))
+    found = score[rows, best] > 0
+    a = np.sqrt(s[rows, np.maximum(best - 1, 0)])
+    b = np.sqrt(s[rows, best])
+    c = np.sqrt(s[rows, np.minimum(best + 1, len(k) - 1)])
+    denom = a - 2 * b + c
+    delta = np.where(np.abs(denom) > 1e-9, 0.5 * (a - c) / np.where(np.abs(denom) > 1e-9, denom, 1.0), 0.0)
+    return k[best] + np.clip(delta, -0.5, 0.5), found
+
+
+def _skew(v):
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+class _Problem:
+    def __init__(self, image, K, edges: ObjectEdges, config, mask, occluders):
+        self.K, self.edges, self.config = K, edges, config
+        self.mask, self.occluders = mask, list(occluders or ())
+        self.h, self.w = image.shape[:2]
+        self.image = image
+        self.grad = None
+        self.prepared = None
+
+    def visible(self, R, t):
+        """(P_M, uv, normals) of the samples that can be matched at pose (R, t)."""
+        if self.prepared is None:
+            step = self.config.sample_step_px
+            self.prepared = self.edges.prepare(R, t, self.K, step)
+            count = len(self.edges.samples(self.prepared, R, t)[0])
+            if count > self.config.max_samples:
+                self.prepared = self.edges.prepare(R, t, self.K, step * count / self.config.max_samples)
+        P, T, D = self.edges.samples(self.prepared, R, t)
+        if len(P) == 0:
+            return P, np.zeros((0, 2)), np.zeros((0, 2))
+        X, uv = _project(P, R, t, self.K)
+        tangent, tlen = _image_directions(X, T @ R.T, self.K)
+        inward, _ = _image_directions(X, D @ R.T, self.K)
+        normals = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+        side = np.sign(np.einsum("ij,ij->i", normals, inward))
+        margin = 2.0
+        keep = (X[:, 2] > 1.0) & (tlen > 1e-9) & (side != 0)
+        keep &= (uv[:, 0] >= margin) & (uv[:, 0] <= self.w - 1 - margin)
+        keep &= (uv[:, 1] >= margin) & (uv[:, 1] <= self.h - 1 - margin)
+        cfg = self.config
+        if self.mask is not None:
+            d = max(cfg.mask_offset_px, self.mask.cell_px)
+            keep &= self.mask(uv + d * side[:, None] * normals) > cfg.mask_threshold
+        for other in self.occluders:
+            d = max(cfg.mask_offset_px, other.cell_px)
+            covered = np.maximum(other(uv), np.maximum(other(uv + d * normals), other(uv - d * normals)))
+            keep &= covered <= cfg.mask_threshold
+        return P[keep], uv[keep], normals[keep]
+
+    def window(self, uv, pad):
+        lo = np.floor(uv.min(axis=0) - pad).astype(int)
+        hi = np.ceil(uv.max(axis=0) + pad).astype(int) + 1
+        x0, y0 = max(0, lo[0]), max(0, lo[1])
+        x1, y1 = min(self.w, hi[0]), min(self.h, hi[1])
+        return (x0, y0, x1, y1) if x1 - x0 > 4 and y1 - y0 > 4 else None
+
+    def support(self, R, t):
+        """(fraction of visible samples with an edge within support_px, visible samples)."""
+        P, uv, normals = self.visible(R, t)
+        if len(P) == 0:
+            return 0.0, 0
+        offset, found = _search(self.grad, uv, normals, self.config.min_search_px, self.config)
+        return float(np.mean(found & (np.abs(offset) <= self.config.support_px))), len(P)
+
+
+def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: EdgeRefinementConfig | None = None,
+                           mask: MaskSampler | None = None, occluders=()) -> EdgeRefinementResult:
+    """The pose (R_CM, t_CM mm) refined on the image's edges; the input pose when it cannot be.
+
+    image: (H, W, 3) RGB or (H, W) grayscale, full resolution, K its camera matrix; `mask` the
+    object's network mask (its face side must be the object's), `occluders` other objects' masks.
+    """
+    config = config or EdgeRefinementConfig()
+    R0 = np.asarray(R_CM, dtype=np.float64)
+    t0 = np.asarray(t_CM_mm, dtype=np.float64).reshape(3)
+    K = np.asarray(K, dtype=np.float64)
+    keep = lambda reason, **kw: EdgeRefinementResult(R0, t0, False, reason=reason, **kw)  # noqa: E731
+    if image is None or np.asarray(image).ndim not in (2, 3) or min(np.asarray(image).shape[:2]) < 8:
+        return keep("no usable image")
+    image = np.asarray(image)
+    if image.dtype != np.uint8 and not np.all(np.isfinite(image)):
+        return keep("image contains NaN or infinite values")
+    if not (np.all(np.isfinite(R0)) and np.all(np.isfinite(t0)) and t0[2] > 0):
+        return keep("input pose not finite or behind the camera")
+    problem = _Problem(image, K, edges, config, mask, occluders)
+    P, uv, _ = problem.visible(R0, t0)
+    if len(P) < config.min_matches:
+        return keep(f"too few visible contour samples ({len(P)})")
+    ranges = config.search_ranges()
+    window = problem.window(uv, ranges[0] + 24.0)
+    if window is None:
+        return keep("contour outside the image")
+    problem.grad = _Gradient(image, window, config.color)
+    if problem.grad.peak < config.min_gradient:
+        return keep("featureless image (no gradient)")
+    support0, _ = problem.support(R0, t0)
+    axis = edges.symmetry_axis_M
+    R, t = R0.copy(), t0.copy()
+    matches = 0
+    for search_px in ranges:
+        for _ in range(config.matches_per_level):
+            P, uv, normals = problem.visible(R, t)
+            if len(P) < config.min_matches:
+                return keep(f"too few visible contour samples ({len(P)})", support_before=support0)
+            offset, found = _search(problem.grad, uv, normals, search_px, config)
+            matches = int(found.sum())
+            if matches < max(config.min_matches, config.min_match_fraction * len(P)):
+                return keep(f"too few edge matches ({matches} of {len(P)})", matches=matches, support_before=support0)
+            P, n = P[found], normals[found]
+            target = np.einsum("ij,ij->i", uv[found] + offset[found, None] * n, n)  # n . m
+            for _ in range(config.steps_per_match):
+                R, t = _robust_step(R, t, P, n, target, K, edges.centre_M, axis, config)
+            if not _within_limits(R, t, R0, t0, config):
+                return keep("edge refinement diverged (jump beyond the limits)", matches=matches, support_before=support0)
+    support1, _ = problem.support(R, t)
+    if support1 < support0:
+        return keep(f"edge support fell ({support0:.2f} -> {support1:.2f})", matches=matches,
+                    support_before=support0, support_after=support1)
+    return EdgeRefinementResult(R, t, True, matches, support0, support1)
+
+
+def _robust_step(R, t, P_M, n, target, K, centre_M, axis_M, config):
+    X = P_M @ R.T + t
+    Z = X[:, 2]
+    uv = X[:, :2] / Z[:, None] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    e = np.einsum("ij,ij->i", uv, n) - target
+    # n^T d(uv)/dX.
+    nJ = np.stack([n[:, 0] * K[0, 0] / Z, n[:, 1] * K[1, 1] / Z,
+                   -(n[:, 0] * K[0, 0] * X[:, 0] + n[:, 1] * K[1, 1] * X[:, 1]) / Z ** 2], axis=1)
+    c = R @ centre_M + t
+    Y = X - c  # d e / d omega = (X - c) x nJ for dX = omega x (X - c) + v
+    J_w = np.stack([Y[:, 1] * nJ[:, 2] - Y[:, 2] * nJ[:, 1], Y[:, 2] * nJ[:, 0] - Y[:, 0] * nJ[:, 2],
+                    Y[:, 0] * nJ[:, 1] - Y[:, 1] * nJ[:, 0]], axis=1)
+    if axis_M is not None:  # no spin about the symmetry axis
+        a = R @ axis_M
+        e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        B = np.stack([e1, np.cross(a, e1)], axis=1)
+    else:
+        B = np.eye(3)
+    J = np.hstack([J_w @ B, nJ])
+    scale = max(1.4826 * float(np.median(np.abs(e))), config.min_scale_px)
+    u = e / (config.tukey_c * scale)
+    w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+    if np.count_nonzero(w) < J.shape[1]:
+        return R, t
+    H = (J * w[:, None]).T @ J
+    g = (J * w[:, None]).T @ e
+    H += config.damping * np.diag(np.diag(H)) + 1e-9 * np.eye(len(H))
+    try:
+        x = -np.linalg.solve(H, g)
+    except np.linalg.LinAlgError:
+        return R, t
+    if not np.all(np.isfinite(x)):
+        return R, t
+    omega, v = B @ x[:B.shape[1]], x[B.shape[1]:]
+    dR = cv2.Rodrigues(omega.reshape(3, 1))[0]
+    return dR @ R, dR @ (t - c) + c + v
+
+
+def _within_limits(R, t, R0, t0, config):
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t)) and t[2] > 0):
+        return False
+    angle = np.degrees(np.arccos(np.clip((np.trace(R0.T @ R) - 1) / 2, -1.0, 1.0)))
+    return np.linalg.norm(t - t0) <= config.max_translation_mm and angle <= config.max_rotation_deg

@@ -1,0 +1,164 @@
+"""Edge refinement pulls a perturbed pose back onto a rendering's contours, keeps the pose where the
+image has nothing to offer, and is switched by the estimator's `rgb_refine` flag."""
+
+import cv2
+import numpy as np
+import pytest
+
+from hdlr.models.objects import BOP_MODELS_DIR
+from hdlr.perception.bop import load_ply
+from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, object_edges, refine_pose_with_edges
+from hdlr.perception.surface_codes import ModelRaycaster
+
+K = np.array([[640.0, 0, 639.5], [0, 640.0, 359.5], [0, 0, 1]])
+H, W = 720, 1280
+# Poses like the dataset's: the peg pointing away from the camera, the slab roughly facing it.
+POSES = {1: (np.array([0.22, -0.16, 1.72]), np.array([10.0, 60.0, 460.0])),
+         2: (np.array([0.1, -0.15, 0.02]), np.array([-60.0, 30.0, 900.0]))}
+_CASTERS = {}
+
+
+def _caster(obj_id):
+    if obj_id not in _CASTERS:
+        _CASTERS[obj_id] = (ModelRaycaster(*load_ply(BOP_MODELS_DIR / f"obj_{obj_id:06d}.ply")),
+                            load_ply(BOP_MODELS_DIR / f"obj_{obj_id:06d}.ply")[0])
+    return _CASTERS[obj_id]
+
+
+def _render(obj_id, R, t):
+    """A flat-shaded RGB rendering of the model alone (faces of different grey levels, blurred like
+    anti-aliasing) on a dark background, and its hit mask."""
+    caster, v = _caster(obj_id)
+    uv = (v @ R.T + t) @ K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    x0, y0 = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 2, 0)
+    x1, y1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 2, [W - 1, H - 1])
+    u, w = np.meshgrid(np.arange(x0, x1 + 1), np.arange(y0, y1 + 1))
+    pixels = np.stack([u.ravel(), w.ravel()], axis=1).astype(float)
+    hit, p = caster.cast(pixels, K, R, t)
+    z = p[:, 2]
+    if obj_id == 1:  # tip face, chamfer, shaft, back face
+        shade = np.where(z > -0.01, 210, np.where(z > -4.01, 180, np.where(z < -279.99, 120, 150)))
+    else:  # front face, back face, sides and hole walls
+        shade = np.where(z < 0.01, 160, np.where(z > 19.99, 90, 110))
+    image = np.full((H, W), 50.0, np.float32)
+    mask = np.zeros((H, W), bool)
+    image[pixels[hit, 1].astype(int), pixels[hit, 0].astype(int)] = shade[hit]
+    mask[pixels[hit, 1].astype(int), pixels[hit, 0].astype(int)] = True
+    image = cv2.GaussianBlur(image, (0, 0), 0.8)
+    return np.repeat(np.clip(image, 0, 255).astype(np.uint8)[..., None], 3, axis=2), mask
+
+
+def _perturbed(R, t, angle_deg, dt):
+    axis = np.array([0.6, 0.7, 0.4]) / np.linalg.norm([0.6, 0.7, 0.4])
+    return cv2.Rodrigues(np.radians(angle_deg) * axis)[0] @ R, t + np.asarray(dt)
+
+
+def _angle(obj_id, A, B):
+    if obj_id == 1:  # symmetric about its z axis: the axes' angle
+        return np.degrees(np.arccos(np.clip(A[:, 2] @ B[:, 2], -1, 1)))
+    return np.degrees(np.arccos(np.clip((np.trace(A.T @ B) - 1) / 2, -1, 1)))
+
+
+@pytest.mark.parametrize("obj_id,dt", [(1, [2.0, -2.0, 12.0]), (2, [4.0, -3.0, 15.0])])
+def test_perturbed_pose_is_pulled_back_onto_the_edges(obj_id, dt):
+    R, _ = cv2.Rodrigues(POSES[obj_id][0])
+    t = POSES[obj_id][1]
+    image, _ = _render(obj_id, R, t)
+    R0, t0 = _perturbed(R, t, 2.0, dt)
+    result = refine_pose_with_edges(R0, t0, image, K, object_edges(obj_id))
+    assert result.applied, result.reason
+    assert result.support_after > 0.9 > result.support_before
+    # The tip (peg) / the front face centre (slab) within 1 mm (from 12-15 mm), the axis / the rotation
+    # within 0.3 deg (from 2 deg).
+    assert np.linalg.norm(result.t_CM_mm - t) < 1.0, result.t_CM_mm - t
+    assert _angle(obj_id, result.R_CM, R) < 0.3 < _angle(obj_id, R0, R)
+
+
+def test_peg_spin_is_not_a_parameter():
+    R, _ = cv2.Rodrigues(POSES[1][0])
+    t = POSES[1][1]
+    image, _ = _render(1, R, t)
+    R0, t0 = _perturbed(R, t, 2.0, [2.0, -2.0, 12.0])
+    spin = cv2.Rodrigues(np.array([0.0, 0.0, 0.5]))[0]  # 29 deg about the peg's own axis
+    a = refine_pose_with_edges(R0, t0, image, K, object_edges(1))
+    b = refine_pose_with_edges(R0 @ spin, t0, image, K, object_edges(1))
+    assert a.applied and b.applied
+    # The same axis and position (up to the rims' sampling, which spins with the model) ...
+    assert _angle(1, a.R_CM, b.R_CM) < 0.01 and np.linalg.norm(a.t_CM_mm - b.t_CM_mm) < 0.1
+    # ... and the spin itself is left alone: still 0.5 rad between the two.
+    assert np.allclose(a.R_CM.T @ b.R_CM, spin, atol=1e-3)
+    assert np.allclose(a.R_CM.T @ R0, np.eye(3), atol=0.05)  # and a's spin is (nearly) R0's
+
+
+@pytest.mark.parametrize("kind", ["uniform", "black", "nan", "elsewhere"])
+def test_nothing_to_match_keeps_the_pose(kind):
+    R, _ = cv2.Rodrigues(POSES[2][0])
+    t = POSES[2][1]
+    R0, t0 = _perturbed(R, t, 2.0, [4.0, -3.0, 15.0])
+    if kind == "uniform":
+        image = np.full((H, W, 3), 128, np.uint8)
+    elif kind == "black":
+        image = np.zeros((H, W, 3), np.uint8)
+    elif kind == "nan":
+        image = np.full((H, W, 3), np.nan, np.float32)
+    else:  # the object is somewhere else entirely: a lone peg far from the slab's contour
+        image, _ = _render(1, cv2.Rodrigues(POSES[1][0])[0], np.array([-400.0, 200.0, 900.0]))
+    result = refine_pose_with_edges(R0, t0, image, K, object_edges(2))
+    assert not result.applied and result.reason
+    assert np.array_equal(result.R_CM, R0) and np.array_equal(result.t_CM_mm, t0)
+
+
+def test_masks_drop_hidden_samples():
+    """Samples another object's mask covers are not matched: a mask over the whole slab leaves none."""
+    R, _ = cv2.Rodrigues(POSES[2][0])
+    t = POSES[2][1]
+    image, _ = _render(2, R, t)
+    R0, t0 = _perturbed(R, t, 2.0, [4.0, -3.0, 15.0])
+    everywhere = MaskSampler(np.ones((8, 8), np.float32), np.array([[8.0 / W, 0, 0], [0, 8.0 / H, 0]]))
+    covered = refine_pose_with_edges(R0, t0, image, K, object_edges(2), occluders=[everywhere])
+    assert not covered.applied and "too few" in covered.reason
+    own = refine_pose_with_edges(R0, t0, image, K, object_edges(2), mask=everywhere)  # own mask: all object
+    assert own.applied
+
+
+def _pipeline_inputs(obj_id, R, t, bits):
+    """Ground-truth mask and code maps of a crop around the object (what a perfect network gives)."""
+    from hdlr.perception.pose_solver import SquareCrop
+    from hdlr.perception.surface_codes import SurfaceCodeConfig, build_surface_codes
+
+    v, f = load_ply(BOP_MODELS_DIR / f"obj_{obj_id:06d}.ply")
+    codes = build_surface_codes(v, f, SurfaceCodeConfig(bits=bits, points_per_leaf=2))
+    uv = (v @ R.T + t) @ K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    box = (uv[:, 0].min(), uv[:, 1].min(), np.ptp(uv[:, 0]), np.ptp(uv[:, 1]))
+    crop = SquareCrop.around_box(box, 1.3)
+    n = 64
+    hit, p = _caster(obj_id)[0].cast(crop.pixel_centres(n).reshape(-1, 2), K, R, t)
+    leaf = np.zeros(n * n, int)
+    leaf[hit] = codes.nearest_leaf(p[hit])
+    code_prob = codes.code_bits(leaf).reshape(n, n, -1).transpose(2, 0, 1).astype(np.float32)
+    return crop, hit.reshape(n, n).astype(np.float32), code_prob, codes.leaf_centroids, box
+
+
+def test_estimator_flag_switches_edge_refinement():
+    from types import SimpleNamespace
+
+    from hdlr.perception.estimator import PipelineConfig, PoseEstimatorPipeline
+
+    obj_id = 2
+    R, _ = cv2.Rodrigues(POSES[obj_id][0])
+    t = POSES[obj_id][1]
+    image, _ = _render(obj_id, R, t)
+    crop, mask_prob, code_prob, centroids, box = _pipeline_inputs(obj_id, R, t, bits=12)
+    # Leaf centroids off by 6 mm: PnP's pose is off by as much, the image's edges are not.
+    shifted = centroids + np.array([6.0, -4.0, 0.0])
+    det = SimpleNamespace(box_xywh=box, score=0.9)
+    errors = {}
+    for flag in (False, True):
+        pipeline = PoseEstimatorPipeline(None, {}, {obj_id: shifted}, PipelineConfig(rgb_refine=flag))
+        estimate = pipeline._estimate_object(obj_id, det, crop, mask_prob, code_prob, K, 1.0, K, None, image, [])
+        assert estimate.ok and estimate.edge_refined == flag
+        assert estimate.source == ("zebrapose-cpu+edges" if flag else "zebrapose-cpu")
+        errors[flag] = np.linalg.norm(estimate.X_CO.translation() * 1000.0 - t)
+    assert errors[False] > 4.0 and errors[True] < 1.5, errors

@@ -9,8 +9,9 @@ Two steps, both on the pixels the pose network calls the object's:
    freedom depth sees best. The slab's front face (a plane: its tilt and distance, exactly those PnP
    gets worst) or the peg's shaft (a cylinder of known radius: its axis direction and offset); the
    rest (in-plane position and spin of the slab, the peg's position along its axis) stays from RGB.
-   `method="icp"`: Open3D point-to-plane ICP of the masked depth points against the model's surface
-   samples instead.
+   `method="icp"`: point-to-plane ICP of the masked depth points against the model's surface
+   samples instead (Open3D's algorithm on a k-d tree cached per object, without the spin about the
+   peg's symmetry axis, which never converged and cost all iterations).
 """
 
 from dataclasses import dataclass, field
@@ -40,8 +41,15 @@ class DepthRefinementConfig:
     # ICP correspondence distance (mm) and iterations.
     icp_max_distance_mm: float = 8.0
     icp_iterations: int = 15
+    # ICP stops early once a step rotates less than this (rad) and moves less than this (mm) (on
+    # data/test720 the same poses as running all iterations; smaller or fewer points cost accuracy).
+    icp_tolerance_rad: float = 1e-4
+    icp_tolerance_mm: float = 1e-2
     # At most this many masked pixels go into the iterative steps (seeded subset), for speed.
     max_points: int = 1500
+    # Outline fit: the face's rectangle comes from the patch's pixels within this (px) of its
+    # boundary (those that can be on its convex hull; a wider band gives the same rectangle).
+    outline_band_px: int = 4
 
     def validate(self):
         if self.method not in ("ray", "fit", "icp", "auto"):
@@ -81,11 +89,13 @@ class Primitive:
 
 
 def refine_pose_with_depth(R_CM, t_CM_mm, depth_mm, uv, K, raycaster, config: DepthRefinementConfig,
-                           model_points=None, model_normals=None, primitive: Primitive | None = None) -> DepthRefinementResult:
+                           model_points=None, model_normals=None, primitive: Primitive | None = None,
+                           model_tree=None) -> DepthRefinementResult:
     """Refined (R, t) from measured depth (H, W, mm, 0 invalid) at image points uv (M, 2) of the mask.
 
     `raycaster` is the object's `ModelRaycaster`; ICP also needs the model's surface samples and
-    normals (mm, model frame), the fit the object's `Primitive`. Unusable depth keeps the RGB pose
+    normals (mm, model frame; `model_tree`: their cached `model_tree(model_points)`, else built per
+    call), the fit the object's `Primitive`. Unusable depth keeps the RGB pose
     (applied=False, with the reason).
     """
     config.validate()
@@ -95,16 +105,20 @@ def refine_pose_with_depth(R_CM, t_CM_mm, depth_mm, uv, K, raycaster, config: De
     depth_mm = np.asarray(depth_mm)
     h, w = depth_mm.shape
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    px = np.round(uv).astype(int)
-    key = px[:, 1].astype(np.int64) * (w + 1) + px[:, 0]
+    # Pixel columns and rows as separate 1-D arrays: masking and gathering (N, 2) arrays is far slower.
+    u, v = np.rint(uv[:, 0]).astype(np.int64), np.rint(uv[:, 1]).astype(np.int64)
+    key = v * (w + 1) + u
     if len(key) > 1 and np.any(np.diff(key) <= 0):  # not already unique, sorted pixels: make them so
-        px = px[np.unique(key, return_index=True)[1]]
-    inside = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
-    px = px[inside]
-    z_obs = depth_mm[px[:, 1], px[:, 0]].astype(np.float64) if len(px) else np.zeros(0)
-    ok = np.isfinite(z_obs) & (z_obs > 0)
-    px_all, z_all = px[ok], z_obs[ok]
-    px, z_obs = px_all, z_all
+        first = np.unique(key, return_index=True)[1]
+        u, v = u[first], v[first]
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    if not inside.all():
+        u, v = u[inside], v[inside]
+    z_all = depth_mm[v, u].astype(np.float64)
+    ok = np.isfinite(z_all) & (z_all > 0)
+    if not ok.all():
+        u, v, z_all = u[ok], v[ok], z_all[ok]
+    px, z_obs = np.stack([u, v], axis=1), z_all
     if len(px) > config.max_points:  # a seeded subset for the iterative steps
         keep = np.random.default_rng(0).choice(len(px), config.max_points, replace=False)
         px, z_obs = px[keep], z_obs[keep]
@@ -125,18 +139,25 @@ def refine_pose_with_depth(R_CM, t_CM_mm, depth_mm, uv, K, raycaster, config: De
         t = t * (t[2] + dz) / t[2]
         total_shift += dz
     if method == "icp":
-        R, t = _icp_point_to_plane(R, t, px, z_obs, K, model_points, model_normals, config)
+        axis = primitive.axis_M if primitive is not None and primitive.kind == "cylinder" else None
+        R, t = _icp_point_to_plane(R, t, px, z_obs, K, model_points, model_normals, config, model_tree, axis)
     elif method == "fit" and primitive is not None:
-        rays = np.linalg.solve(K, np.vstack([px_all.T.astype(np.float64), np.ones(len(px_all))])).T
-        p_all = rays * z_all[:, None]
-        subset = np.random.default_rng(1).choice(len(p_all), min(len(p_all), config.max_points), replace=False)
+        subset = np.random.default_rng(1).choice(len(z_all), min(len(z_all), config.max_points), replace=False)
         if primitive.kind == "plane":
-            R, t, plane = _fit_plane(R, t, p_all[subset], primitive, config)
+            R, t, plane = _fit_plane(R, t, _backproject(u[subset], v[subset], z_all[subset], K), primitive, config)
             if plane is not None and primitive.outline_mm is not None:
-                R, t = _fit_outline(R, t, depth_mm, K, px_all, plane, primitive, config)
+                bounds = (np.array([u.min(), v.min()], dtype=np.float64), np.array([u.max(), v.max()], dtype=np.float64))
+                R, t = _fit_outline(R, t, depth_mm, K, bounds, plane, primitive, config)
         else:
+            p_all = _backproject(u, v, z_all, K)
             R, t = _fit_cylinder(R, t, p_all[subset], primitive, config, p_all)
     return DepthRefinementResult(R, t, used, total_shift, True)
+
+
+def _backproject(u, v, z, K):
+    """Camera points (N, 3) of pixels (u, v) at depths z (K^-1 [u v 1]^T z)."""
+    K_inv = np.linalg.inv(K)
+    return (np.outer(u, K_inv[:, 0]) + np.outer(v, K_inv[:, 1]) + K_inv[:, 2]) * z[:, None]
 
 
 def _align(a, b):
@@ -174,7 +195,7 @@ def _fit_plane(R, t, p_C, primitive, config):
     return R_new, t + (anchor_new - anchor) - (R_new - R) @ (n_M * primitive.size_mm), (normal, float(np.dot(normal, centre)))
 
 
-def _fit_outline(R, t, depth_mm, K, px_mask, plane, primitive, config):
+def _fit_outline(R, t, depth_mm, K, bounds, plane, primitive, config):
     """In-plane position and spin from the measured face's outline (a rectangle of known size).
 
     All pixels near the mask whose depth lies on the fitted plane, the largest connected patch of
@@ -186,17 +207,19 @@ def _fit_outline(R, t, depth_mm, K, px_mask, plane, primitive, config):
 
     normal, offset = plane
     h, w = depth_mm.shape
-    lo, hi = px_mask.min(axis=0), px_mask.max(axis=0)
+    lo, hi = bounds  # the mask's pixel bounds (u, v)
     margin = 0.1 * (hi - lo) + 4
     x0, y0 = np.maximum(np.floor(lo - margin).astype(int), 0)
     x1, y1 = np.minimum(np.ceil(hi + margin).astype(int), [w - 1, h - 1])
     z = depth_mm[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
-    v, u = np.mgrid[y0:y1 + 1, x0:x1 + 1]
-    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(z)], axis=-1)
-    points = rays * z[..., None]
+    z[~np.isfinite(z)] = 0.0
+    # normal . (ray * z) with ray = ((u - cx) / fx, (v - cy) / fy, 1): separable in u and v, so no
+    # (H, W, 3) point image is needed for the plane test.
+    a = normal[0] * (np.arange(x0, x1 + 1) - K[0, 2]) / K[0, 0]
+    b = normal[1] * (np.arange(y0, y1 + 1) - K[1, 2]) / K[1, 1] + normal[2]
     # Stereo-like noise grows with z^2 (about 1.3 mm at 1 m): the band widens with it.
-    band = np.maximum(config.fit_inlier_mm, 3 * 1.3 * (z / 1000.0) ** 2)
-    on_plane = ((np.abs(points @ normal - offset) < band) & (z > 0)).astype(np.uint8)
+    band = np.maximum(config.fit_inlier_mm, (3 * 1.3e-6) * (z * z))
+    on_plane = ((np.abs(z * (b[:, None] + a[None, :]) - offset) < band) & (z > 0)).astype(np.uint8)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(on_plane, connectivity=4)
     if count < 2:
         return R, t
@@ -205,7 +228,15 @@ def _fit_outline(R, t, depth_mm, K, px_mask, plane, primitive, config):
     sx, sy, sw, sh = stats[largest, :4]
     if (x0 + sx <= 0) or (y0 + sy <= 0) or (x0 + sx + sw >= w) or (y0 + sy + sh >= h):
         return R, t
-    P = points[labels == largest]
+    # The rectangle only depends on the patch's convex hull (in plane coordinates): its pixels within
+    # `outline_band_px` of the patch's boundary (the depth noise moves points by well under that).
+    patch = (labels == largest).astype(np.uint8)
+    band_px = max(1, int(config.outline_band_px))
+    inner = cv2.erode(patch, np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8),
+                      borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    v, u = np.nonzero(patch > inner)
+    zb = z[v, u]
+    P = np.stack([(u + (x0 - K[0, 2])) / K[0, 0] * zb, (v + (y0 - K[1, 2])) / K[1, 1] * zb, zb], axis=1)
     e1 = R[:, 0] - np.dot(R[:, 0], normal) * normal
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(normal, e1)
@@ -273,26 +304,74 @@ def _fit_cylinder(R, t, p_C, primitive, config, p_all):
     return R_new, point + along * axis
 
 
-def _icp_point_to_plane(R, t, px, z_obs, K, model_points, model_normals, config):
-    import open3d as o3d
+def model_tree(model_points):
+    """The k-d tree of a model's surface samples (mm, model frame) ICP matches against: build it once
+    per object and pass it as `model_tree` (building it is most of an ICP call's time)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(np.asarray(model_points, dtype=np.float64))
+
+
+def _icp_point_to_plane(R, t, px, z_obs, K, model_points, model_normals, config, tree=None, symmetry_axis_M=None):
+    """Point-to-plane ICP of the measured points (camera frame) against the model's surface samples.
+
+    Open3D's `registration_icp` (TransformationEstimationPointToPlane) re-done with a k-d tree that
+    is built once per object instead of once per call: nearest sample within
+    `icp_max_distance_mm`, one linearised least-squares step per iteration, stop when fitness and
+    inlier RMSE change by less than 1e-6, when a step moves less than `icp_tolerance`, or after
+    `icp_iterations`; a fitness (matched fraction) under 0.3 keeps the input pose. With a continuous
+    symmetry axis (model frame, through the origin: the peg's) the spin about it is no parameter: it
+    is unobservable, and left free it drifts ~0.1 deg per step, so the iterations never converged.
+    """
+    import cv2
 
     if model_points is None or model_normals is None:
         raise ValueError("depth refinement: ICP needs the model's surface points and normals")
+    model_points = np.asarray(model_points, dtype=np.float64)
+    model_normals = np.asarray(model_normals, dtype=np.float64)
+    tree = tree if tree is not None else model_tree(model_points)
     rays = np.linalg.solve(K, np.vstack([px.T.astype(np.float64), np.ones(len(px))])).T
     p_C = rays * z_obs[:, None]
-    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p_C))
-    # Only the side of the model facing the camera can match the measurements.
-    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(model_points))
-    target.normals = o3d.utility.Vector3dVector(model_normals)
-    X_CM = np.eye(4)
-    X_CM[:3, :3], X_CM[:3, 3] = R, t
-    init = np.linalg.inv(X_CM)  # source (camera) -> target (model)
-    result = o3d.pipelines.registration.registration_icp(
-        source, target, config.icp_max_distance_mm, init,
-        o3d.pipelines.registration.TransformationEstimationPointToPlane(),
-        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=config.icp_iterations),
-    )
-    if result.fitness < 0.3:
+    # The source (camera points) -> target (model) transform: the inverse of X_CM.
+    R_MC, t_MC = R.T.copy(), -R.T @ t
+    max_distance = config.icp_max_distance_mm
+
+    def match(R_MC, t_MC):
+        src = p_C @ R_MC.T + t_MC
+        d, idx = tree.query(src, k=1, distance_upper_bound=max_distance)
+        ok = np.isfinite(d)
+        fitness = ok.sum() / max(len(src), 1)
+        rmse = float(np.sqrt(np.mean(d[ok] ** 2))) if ok.any() else 0.0
+        return src[ok], idx[ok], fitness, rmse
+
+    if symmetry_axis_M is None:
+        B = np.eye(3)
+    else:  # rotations orthogonal to the axis only
+        a = np.asarray(symmetry_axis_M, dtype=np.float64) / np.linalg.norm(symmetry_axis_M)
+        e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        B = np.stack([e1, np.cross(a, e1)], axis=1)
+    src, idx, fitness, rmse = match(R_MC, t_MC)
+    for _ in range(config.icp_iterations):
+        if len(src) < 6:
+            break
+        q, n = model_points[idx], model_normals[idx]
+        r = np.einsum("ij,ij->i", src - q, n)
+        J = np.hstack([np.cross(src, n) @ B, n])  # d r / d (omega = B y, v) for src -> src + omega x src + v
+        # Least squares, not solve: with only shaft points matched the position along the axis is
+        # exactly unobservable (their normals have no axis component), and that step is then zero
+        # (as in Open3D, whose LDLT solve zeroes null pivots).
+        x = np.linalg.lstsq(J.T @ J, -J.T @ r, rcond=1e-10)[0]
+        if not np.all(np.isfinite(x)):
+            break
+        omega = B @ x[:B.shape[1]]
+        dR = cv2.Rodrigues(omega.reshape(3, 1))[0]
+        R_MC, t_MC = dR @ R_MC, dR @ t_MC + x[B.shape[1]:]
+        previous = fitness, rmse
+        src, idx, fitness, rmse = match(R_MC, t_MC)
+        small = np.linalg.norm(omega) < config.icp_tolerance_rad and np.linalg.norm(x[B.shape[1]:]) < config.icp_tolerance_mm
+        if small or (abs(previous[0] - fitness) < 1e-6 and abs(previous[1] - rmse) < 1e-6):
+            break
+    if fitness < 0.3:
         return R, t
-    X = np.linalg.inv(result.transformation)
-    return X[:3, :3], X[:3, 3]
+    return R_MC.T, -R_MC.T @ t_MC

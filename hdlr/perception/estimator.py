@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hdlr.perception.depth_refinement import DepthRefinementConfig, Primitive, refine_pose_with_depth
+from hdlr.perception.depth_refinement import DepthRefinementConfig, Primitive, model_tree, refine_pose_with_depth
 from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, object_edges, refine_pose_with_edges
 from hdlr.perception.pose_solver import PnpConfig, SquareCrop, correspondences_from_codes, solve_pnp
 
@@ -156,6 +156,7 @@ class PoseEstimatorPipeline:
         self._raycasters = {}
         self._icp_targets = {}
         self._edge_models = {}
+        self._primitives_cache = None
 
     @classmethod
     def load(cls, weights_dir: Path, config: PipelineConfig | None = None) -> "PoseEstimatorPipeline":
@@ -192,6 +193,12 @@ class PoseEstimatorPipeline:
             self._edge_models[obj_id] = object_edges(obj_id)
         return self._edge_models[obj_id]
 
+    @property
+    def _primitives(self):
+        if self._primitives_cache is None:
+            self._primitives_cache = depth_primitives()
+        return self._primitives_cache
+
     def _raycaster(self, obj_id):
         if obj_id not in self._raycasters:
             from hdlr.perception.surface_codes import ModelRaycaster
@@ -206,8 +213,11 @@ class PoseEstimatorPipeline:
             v, f = self.model(obj_id)
             mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f))
             mesh.compute_triangle_normals()
+            o3d.utility.random.seed(obj_id)  # the same samples in every process (reproducible ICP)
             cloud = mesh.sample_points_uniformly(20000, use_triangle_normal=True)
-            self._icp_targets[obj_id] = (np.asarray(cloud.points), np.asarray(cloud.normals))
+            points = np.asarray(cloud.points)
+            # The samples' k-d tree is built once here, not in every ICP call.
+            self._icp_targets[obj_id] = (points, np.asarray(cloud.normals), model_tree(points))
         return self._icp_targets[obj_id]
 
     def estimate(self, color_rgb, depth_m=None, K=None) -> dict:
@@ -236,7 +246,9 @@ class PoseEstimatorPipeline:
         K_w = np.array([[K[0, 0] * s, 0, s * (K[0, 2] + 0.5) - 0.5], [0, K[1, 1] * s, s * (K[1, 2] + 0.5) - 0.5], [0, 0, 1]])
         depth_mm = None
         if self.config.depth_refine and depth_m is not None:
-            depth_mm = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0) * 1000.0
+            # float32 and no nan_to_num over the whole frame (~8 ms): depth refinement reads only the
+            # masked pixels and a window around them, and treats non-finite or non-positive depth as missing.
+            depth_mm = np.multiply(depth_m, 1000.0, dtype=np.float32)
         results, maps = {}, {}
         for obj_id in ids:
             det = detections.get(obj_id)
@@ -286,10 +298,10 @@ class PoseEstimatorPipeline:
             source += "+edges" if edge_refined else ""
         if depth_mm is not None:
             method = self.config.depth.method_for(obj_id)
-            extra = self._icp_target(obj_id) if method == "icp" else (None, None)
+            points, normals, tree = self._icp_target(obj_id) if method == "icp" else (None, None, None)
             result = refine_pose_with_depth(R, t, depth_mm, uv, K, self._raycaster(obj_id),
-                                            dataclasses.replace(self.config.depth, method=method), *extra,
-                                            primitive=depth_primitives()[obj_id])
+                                            dataclasses.replace(self.config.depth, method=method), points, normals,
+                                            primitive=self._primitives[obj_id], model_tree=tree)
             R, t, refined = result.R_CM, result.t_CM_mm, result.applied
             source += "+depth" if refined else ""
         from pydrake.math import RigidTransform, RotationMatrix

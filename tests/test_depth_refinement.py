@@ -1,0 +1,68 @@
+"""Point-to-plane ICP (own k-d tree, no spin about the peg's axis) recovers a perturbed peg pose."""
+
+import cv2
+import numpy as np
+
+from hdlr.models.objects import BOP_MODELS_DIR
+from hdlr.perception.bop import load_ply
+from hdlr.perception.depth_refinement import DepthRefinementConfig, model_tree, refine_pose_with_depth
+from hdlr.perception.estimator import PipelineConfig, PoseEstimatorPipeline, depth_primitives
+from hdlr.perception.surface_codes import ModelRaycaster
+
+K = np.array([[640.0, 0, 639.5], [0, 640.0, 359.5], [0, 0, 1]])
+
+
+def _peg_depth(R, t):
+    v, f = load_ply(BOP_MODELS_DIR / "obj_000001.ply")
+    caster = ModelRaycaster(v, f)
+    uv = (v @ R.T + t) @ K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    x0, y0 = np.maximum(np.floor(uv.min(axis=0)).astype(int), 0)
+    x1, y1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int), [1279, 719])
+    u, w = np.meshgrid(np.arange(x0, x1 + 1), np.arange(y0, y1 + 1))
+    pixels = np.stack([u.ravel(), w.ravel()], axis=1).astype(float)
+    hit, p_M = caster.cast(pixels, K, R, t)
+    depth = np.zeros((720, 1280), np.float32)
+    depth[pixels[hit, 1].astype(int), pixels[hit, 0].astype(int)] = (p_M[hit] @ R.T + t)[:, 2]
+    return depth, pixels[hit], caster
+
+
+def test_icp_recovers_the_peg_and_the_cached_tree_changes_nothing():
+    R, _ = cv2.Rodrigues(np.array([0.22, -0.16, 1.72]))
+    t = np.array([10.0, 60.0, 460.0])
+    depth, pixels, caster = _peg_depth(R, t)
+    dR, _ = cv2.Rodrigues(np.radians(1.0) * np.array([0.6, 0.7, 0.4]))
+    R0, t0 = dR @ R, t + np.array([1.0, -1.0, 3.0])
+    points, normals, tree = PoseEstimatorPipeline(None, {}, {}, PipelineConfig())._icp_target(1)
+    config = DepthRefinementConfig(method="icp")
+    primitive = depth_primitives()[1]
+    cached = refine_pose_with_depth(R0, t0, depth, pixels, K, caster, config, points, normals, primitive=primitive,
+                                    model_tree=tree)
+    fresh = refine_pose_with_depth(R0, t0, depth, pixels, K, caster, config, points, normals, primitive=primitive)
+    assert cached.applied
+    np.testing.assert_allclose(cached.R_CM, fresh.R_CM, atol=1e-12)
+    np.testing.assert_allclose(cached.t_CM_mm, fresh.t_CM_mm, atol=1e-9)
+    axis_error = np.degrees(np.arccos(np.clip(cached.R_CM[:, 2] @ R[:, 2], -1, 1)))
+    axis_error0 = np.degrees(np.arccos(np.clip(R0[:, 2] @ R[:, 2], -1, 1)))
+    assert axis_error < 0.1 < axis_error0
+    # The shaft fixes the axis' offset; along the axis only the tip's few pixels pull (the original
+    # Open3D ICP ends 1.5 mm off along it here too).
+    e = cached.t_CM_mm - t
+    assert np.linalg.norm(e - (e @ R[:, 2]) * R[:, 2]) < 0.1
+    assert np.linalg.norm(e) < 2.0 < np.linalg.norm(t0 - t)
+    # The spin about the axis is no ICP parameter: it stays the input's.
+    spin = lambda A: np.arctan2(A[:, 0] @ np.cross(A[:, 2], R0[:, 0]), A[:, 0] @ R0[:, 0])  # noqa: E731
+    assert abs(np.degrees(spin(cached.R_CM))) < 1.5
+    assert model_tree(points).n == len(points)
+
+
+def test_non_finite_depth_is_missing_depth():
+    R, _ = cv2.Rodrigues(np.array([0.22, -0.16, 1.72]))
+    t = np.array([10.0, 60.0, 460.0])
+    depth, pixels, caster = _peg_depth(R, t)
+    clean = refine_pose_with_depth(R, t + [0, 0, 5.0], depth, pixels, K, caster, DepthRefinementConfig(method="ray"))
+    depth[::2] = np.nan
+    depth[1::4] = np.inf
+    result = refine_pose_with_depth(R, t + [0, 0, 5.0], depth, pixels, K, caster, DepthRefinementConfig(method="ray"))
+    assert result.applied and np.all(np.isfinite(result.t_CM_mm))
+    assert np.linalg.norm(result.t_CM_mm - clean.t_CM_mm) < 0.5

@@ -66,9 +66,13 @@ def test_gt_poses_reproject_onto_visible_masks(small_dataset):
     checked, ious = 0, []
     for s in bop.iter_samples(small_dataset):
         silhouettes = [bop.project_model_mask(*models[o], R, t, s.K, 320, 180) for o, R, t in zip(s.obj_ids, s.R_m2c, s.t_m2c_mm)]
-        peg_far = (models[1][0] @ s.R_m2c[0].T + s.t_m2c_mm[0])[:, 2].max()
-        slab_near = (models[2][0] @ s.R_m2c[1].T + s.t_m2c_mm[1])[:, 2].min()
-        assert peg_far < slab_near  # the generator keeps the peg in front of the slab
+        # The generator keeps the peg on the camera's side of the slab's front face (z_O2 < 0), so
+        # along every ray the peg comes first; in approach views the slab's near edge may still be
+        # closer to the camera than the peg tip.
+        p_C_peg = models[1][0] @ s.R_m2c[0].T + s.t_m2c_mm[0]
+        peg_in_O2 = (p_C_peg - s.t_m2c_mm[1]) @ s.R_m2c[1]
+        assert peg_in_O2[:, 2].max() < 0.0
+        assert (-s.t_m2c_mm[1] @ s.R_m2c[1])[2] < 0.0  # the camera is in front of the face too
         expected = [silhouettes[0], silhouettes[1] & ~silhouettes[0]]
         for k in range(2):
             iou = _iou(expected[k], s.masks_visib[k])
@@ -159,3 +163,70 @@ def test_ray_tasks_give_the_same_dataset(tmp_path):
         ray.shutdown()
     assert report.chunks_rendered == [0, 1]
     assert dataset_checksums(tmp_path / "ray") == dataset_checksums(local)
+
+
+def test_approach_views_put_the_slab_right_behind_the_peg_tip():
+    """Approach views (as while aligning positions): the peg tip stands off a hole along the
+    slab normal, the slab upright in the room; free views keep the slab beyond the peg."""
+    from hdlr.diagrams.camera import camera_config_for_size
+    from hdlr.models.objects import PEG_OBJ_ID, SLAB_OBJ_ID, hole_frames
+    from hdlr.perception.dataset import sample_poses
+
+    from hdlr.models.objects import BOP_MODELS_DIR
+
+    config = DatasetConfig(approach_probability=1.0)
+    camera = camera_config_for_size(640, 480)
+    peg, slab = (bop.load_ply(BOP_MODELS_DIR / f"obj_{k:06d}.ply")[0] / 1000.0
+                 for k in (PEG_OBJ_ID, SLAB_OBJ_ID))
+    holes = [X.translation() for X in hole_frames()]
+    generator = np.random.default_rng(3)
+    for _ in range(30):
+        X_WC, X_WO2, X_CO1 = sample_poses(config, camera, generator, peg, slab)
+        X_O2O1 = (X_WC.inverse() @ X_WO2).inverse() @ X_CO1
+        tip = X_O2O1.translation()
+        assert -config.approach_standoff_max - 0.01 <= tip[2] <= -config.approach_standoff_min + 0.003
+        lateral = min(np.linalg.norm(tip[:2] - h[:2]) for h in holes)
+        assert lateral <= np.sqrt(2) * config.approach_lateral_max + 0.03
+        axis = X_O2O1.rotation().matrix()[:, 2]
+        assert np.degrees(np.arccos(np.clip(axis[2], -1, 1))) <= 1.5 * config.approach_tilt_max_deg + 1
+        up = -X_WO2.rotation().matrix()[:, 1]  # the slab's up axis in the room
+        assert up[2] > np.cos(np.radians(config.slab_tilt_max_deg * 1.5))
+
+
+def test_fast_mask_and_depth_helpers_match_bop():
+    """The generator's faster silhouette and depth encoding give bop's results exactly."""
+    from hdlr.perception.dataset import _encode_depth, _rasterize_model
+    from hdlr.models.objects import BOP_MODELS_DIR
+    from pydrake.math import RollPitchYaw
+
+    K = np.array([[384.0, 0, 319.5], [0, 384.0, 239.5], [0, 0, 1]])
+    generator = np.random.default_rng(0)
+    for obj_id in (1, 2):
+        vertices, faces = bop.load_ply(BOP_MODELS_DIR / f"obj_{obj_id:06d}.ply")
+        for _ in range(6):  # inside, partly outside and beyond the image
+            R = RollPitchYaw(*generator.uniform(-np.pi, np.pi, 3)).ToRotationMatrix().matrix()
+            t = np.array([*generator.uniform(-400, 400, 2), generator.uniform(400, 1500)])
+            expected, x0, y0 = bop.rasterize_model(vertices, faces, R, t, K, 640, 480, 640)
+            crop, u0, v0 = _rasterize_model(vertices, faces, R, t, K, 640, 480, 640)
+            assert (u0, v0) == (x0, y0) and crop.shape == expected.shape and np.array_equal(crop, expected)
+    depth = generator.uniform(-1.0, 8.0, (48, 64)).astype(np.float32)
+    depth[:4] = np.inf
+    depth[4:8] = np.nan
+    depth[8:10] = 1e-6
+    np.testing.assert_array_equal(_encode_depth(depth, 0.1), bop.encode_depth(depth, 0.1))
+
+
+def test_a_failed_write_fails_the_chunk_without_a_marker(tmp_path, monkeypatch):
+    from hdlr.perception import dataset
+
+    original = dataset._annotate_and_write
+
+    def failing(config, camera, models, chunk_dir, frame):
+        if frame.im_id == 1:
+            raise OSError("disk full")
+        return original(config, camera, models, chunk_dir, frame)
+
+    monkeypatch.setattr(dataset, "_annotate_and_write", failing)
+    with pytest.raises(OSError, match="disk full"):
+        dataset.render_chunk(replace(TINY, images=3, images_per_chunk=3), 0, tmp_path / "chunk")
+    assert not (tmp_path / "chunk" / DONE_MARKER).exists()

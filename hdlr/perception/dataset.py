@@ -22,7 +22,8 @@ import sys
 import tempfile
 import time
 import traceback
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections import deque
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -109,6 +110,16 @@ class DatasetConfig:
     depth_noise_probability: float = 0.5
     # Pose samples tried per image before the constraints are declared impossible.
     max_pose_tries: int = 200
+    # Approach views, as the crane sees them while aligning positions: this fraction of the
+    # images puts the slab right behind the peg, its normal along the peg axis (within
+    # approach_tilt_max_deg), the peg tip approach_standoff_min..max in front of a random
+    # hole, offset sideways by up to approach_lateral_max (m) and rolled by up to
+    # camera_roll_max_deg. The rest are free views of the slab at slab_distance_min..max.
+    approach_probability: float = 0.35
+    approach_standoff_min: float = 0.005
+    approach_standoff_max: float = 0.25
+    approach_lateral_max: float = 0.04
+    approach_tilt_max_deg: float = 6.0
 
     def validate(self):
         def need(condition, message):
@@ -132,6 +143,11 @@ class DatasetConfig:
         need(self.distractors_max >= 0 and self.rgb_noise_std_max >= 0, "distractors_max and rgb_noise_std_max must be >= 0")
         need(self.max_pose_tries > 0, "max_pose_tries must be > 0")
         need(len(self.p_FC) == 3 and len(self.p_FO1) == 3, "p_FC and p_FO1 need 3 values")
+        need(0.0 <= self.approach_probability <= 1.0, "approach_probability must be in [0, 1]")
+        need(0.0 < self.approach_standoff_min <= self.approach_standoff_max,
+             "need 0 < approach_standoff_min <= approach_standoff_max (the peg may not pierce the slab)")
+        need(self.approach_lateral_max >= 0 and 0 <= self.approach_tilt_max_deg < 30,
+             "approach_lateral_max must be >= 0 and approach_tilt_max_deg in [0, 30)")
 
     def chunk_sizes(self) -> list[int]:
         full, rest = divmod(self.images, self.images_per_chunk)
@@ -189,7 +205,14 @@ def sample_poses(config: DatasetConfig, camera, generator: np.random.Generator, 
 
     K = camera.K()
     R_W_look = RotationMatrix(RollPitchYaw(np.radians([-90.0, 0.0, -90.0])))
+    # Drawn once per image (not per try) so the fraction of approach views is exact in law.
+    approach = config.approach_probability > 0 and generator.random() < config.approach_probability
     for _ in range(config.max_pose_tries):
+        if approach:
+            sample = _sample_approach(config, generator, R_W_look)
+            if sample is not None:
+                return sample
+            continue
         yaw = np.radians(generator.uniform(-config.slab_yaw_max_deg, config.slab_yaw_max_deg))
         tilt = np.radians(config.slab_tilt_max_deg)
         R_tilt = RotationMatrix(RollPitchYaw(generator.uniform(-tilt, tilt), generator.uniform(-tilt, tilt), 0.0))
@@ -233,6 +256,57 @@ def sample_poses(config: DatasetConfig, camera, generator: np.random.Generator, 
         f"dataset: no camera/slab pose satisfies the constraints in {config.max_pose_tries} tries; "
         "widen the distance, angle or elevation ranges"
     )
+
+
+def _sample_approach(config: DatasetConfig, generator: np.random.Generator, R_W_look):
+    """(X_WC, X_WO2, X_CO1) of an approach view, or None when this draw breaks a constraint.
+
+    The slab pose follows from the peg's: X_O2O1 = X_O2Hk · X_HkO1 with the tip standing off
+    the face and tilted a little; the slab is placed upright in the room and the camera
+    follows from X_WC = X_WO2 · X_CO2⁻¹.
+    """
+    from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+
+    from hdlr.models.objects import hole_frames
+
+    X_CO1 = sample_X_CO1(config, generator)
+    holes = hole_frames()
+    X_O2Hk = holes[int(generator.integers(len(holes)))]
+    tilt = np.radians(config.approach_tilt_max_deg)
+    standoff = generator.uniform(config.approach_standoff_min, config.approach_standoff_max)
+    lateral = generator.uniform(-config.approach_lateral_max, config.approach_lateral_max, 2)
+    R_HkO1 = RotationMatrix(RollPitchYaw(*generator.uniform(-tilt, tilt, 2), 0.0))
+    X_HkO1 = RigidTransform(R_HkO1, [lateral[0], lateral[1], -standoff])
+    X_CO2_raw = X_CO1 @ (X_O2Hk @ X_HkO1).inverse()
+    # The peg spins freely about its axis: choose the spin that shows the slab upright in the
+    # image (its +y along the camera's +y, as after the orientation alignment), then roll.
+    z = X_CO2_raw.rotation().col(2)
+    x = np.array([1.0, 0.0, 0.0]) - z[0] * z
+    if np.linalg.norm(x) < 0.3:
+        return None
+    x /= np.linalg.norm(x)
+    upright = RotationMatrix(np.column_stack([x, np.cross(z, x), z]))
+    roll = np.radians(generator.uniform(-config.camera_roll_max_deg, config.camera_roll_max_deg))
+    R_spin = X_CO2_raw.rotation().inverse() @ upright @ RotationMatrix.MakeZRotation(roll)
+    # Spinning O2 about its own z through the hole keeps the peg-to-hole geometry.
+    p_Hk = X_CO2_raw @ X_O2Hk.translation()
+    R_CO2 = X_CO2_raw.rotation() @ R_spin
+    X_CO2 = RigidTransform(R_CO2, p_Hk - R_CO2 @ X_O2Hk.translation())
+    # The slab upright in the room, the camera where the crane would hold it.
+    yaw = np.radians(generator.uniform(-config.slab_yaw_max_deg, config.slab_yaw_max_deg))
+    slab_tilt = np.radians(config.slab_tilt_max_deg)
+    R_WO2 = RotationMatrix.MakeZRotation(yaw) @ R_W_look @ RotationMatrix(
+        RollPitchYaw(*generator.uniform(-slab_tilt, slab_tilt, 2), 0.0))
+    p_WO2 = np.array([5.5 + generator.uniform(-0.3, 0.3), generator.uniform(-0.4, 0.4),
+                      generator.uniform(config.slab_height_min, config.slab_height_max)])
+    X_WO2 = RigidTransform(R_WO2, p_WO2)
+    X_WC = X_WO2 @ X_CO2.inverse()
+    if not 0.3 < X_WC.translation()[2] < 3.5:
+        return None
+    # The camera looks at the slab's front (its normal -z_O2 faces the camera).
+    if X_CO2.rotation().col(2)[2] < math.cos(np.radians(config.view_angle_max_deg)):
+        return None
+    return X_WC, X_WO2, X_CO1
 
 
 def _smooth_noise(generator, size, scale):
@@ -279,7 +353,8 @@ def make_metal_texture(generator: np.random.Generator, size: int = 256) -> np.nd
 
 
 def _write_texture(path: Path, rgb: np.ndarray) -> str:
-    cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    # Uncompressed: a temporary file that Drake reads once (zlib took ~6 ms per texture).
+    cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), _PNG_FAST)
     return str(path)
 
 
@@ -427,18 +502,157 @@ def _image_sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+# Images waiting for the writer thread at most (bounds memory; the render is the slower stage).
+_WRITE_QUEUE = 2
+# PNG row filtering is most of the cost of writing an uncompressed PNG and buys nothing
+# without compression; the decoded images are the same as bop.write_depth / write_mask's.
+_PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 0, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+_PNG_BILEVEL_FAST = [cv2.IMWRITE_PNG_BILEVEL, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+
+
+def _imwrite(path: Path, image: np.ndarray, params) -> None:
+    if not cv2.imwrite(str(path), image, params):
+        raise OSError(f"could not write image {path}")
+
+
+def _encode_depth(depth_m: np.ndarray, depth_scale: float) -> np.ndarray:
+    """bop.encode_depth, the same values, with fewer temporary arrays (about 40% of its time)."""
+    value = np.array(depth_m, dtype=np.float64)
+    value *= 1000.0
+    value /= depth_scale
+    np.round(value, out=value)
+    invalid = ~np.isfinite(value)
+    invalid |= value <= 0
+    invalid |= value > np.iinfo(np.uint16).max
+    value[invalid] = 0
+    return value.astype(np.uint16)
+
+
+@dataclass
+class _Frame:
+    """One rendered image (noise not yet added), its poses and its noise generator: what `_annotate_and_write` needs."""
+
+    im_id: int
+    rgb: np.ndarray
+    depth: np.ndarray  # metres, float32
+    label: np.ndarray
+    X_WC: object
+    X_WO2: object
+    X_CO1: object
+    noise_generator: np.random.Generator
+
+
+def _rasterize_model(vertices_mm, faces, R_m2c, t_m2c_mm, K, width, height, pad):
+    """bop.rasterize_model (4 x 4 supersampling): the same mask in about half the time.
+
+    The triangles are filled with 16 instead of 1, so cv2's area resize of the
+    supersampled canvas gives each pixel's covered sub-pixel count exactly (in
+    place of numpy's much slower strided block sum).
+    """
+    s = 4
+    p_C = np.asarray(vertices_mm, dtype=np.float64) @ np.asarray(R_m2c).T + np.asarray(t_m2c_mm).reshape(1, 3)
+    if np.any(p_C[:, 2] <= 0):
+        raise ValueError("model vertices behind the camera")
+    uv = (p_C @ np.asarray(K, dtype=np.float64).T)[:, :2] / p_C[:, 2:3]
+    x0 = int(np.clip(np.floor(uv[:, 0].min()), -pad, width + pad))
+    x1 = int(np.clip(np.ceil(uv[:, 0].max()) + 1, -pad, width + pad))
+    y0 = int(np.clip(np.floor(uv[:, 1].min()), -pad, height + pad))
+    y1 = int(np.clip(np.ceil(uv[:, 1].max()) + 1, -pad, height + pad))
+    if x1 <= x0 or y1 <= y0:
+        return np.zeros((0, 0), dtype=bool), 0, 0
+    uv_sub = (uv - [x0, y0] + 0.5) * s - 0.5
+    tri = uv_sub[np.asarray(faces)]
+    edge1, edge2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    front = edge1[:, 0] * edge2[:, 1] - edge1[:, 1] * edge2[:, 0] < 0  # image y points down
+    shift = 4  # vertex coordinates in 1/16 sub-pixel
+    fixed = np.round(np.clip(tri[front], -1e6, 1e6) * (1 << shift)).astype(np.int32)
+    canvas = np.zeros(((y1 - y0) * s, (x1 - x0) * s), dtype=np.uint8)
+    for triangle in fixed:
+        cv2.fillConvexPoly(canvas, triangle, s * s, lineType=cv2.LINE_8, shift=shift)
+    coverage = cv2.resize(canvas, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+    return coverage * 2 >= s * s, x0, y0
+
+
+def _add_sensor_noise(config: DatasetConfig, camera, generator: np.random.Generator, rgb: np.ndarray, depth: np.ndarray):
+    """(rgb, depth) with this image's colour noise and, with depth_noise_probability, stereo depth noise."""
+    from hdlr.diagrams.camera import apply_depth_noise
+
+    rgb_std = generator.uniform(0.0, config.rgb_noise_std_max)
+    if rgb_std > 0:
+        # Uniform integer noise of the drawn std (cheaper than Gaussian, same second moment).
+        half_width = max(int(round(rgb_std * math.sqrt(3.0))), 1)
+        noise = generator.integers(-half_width, half_width + 1, rgb.shape, dtype=np.int16)
+        noise += rgb  # in place: no temporary images
+        rgb = np.clip(noise, 0, 255, out=noise).astype(np.uint8)
+    if generator.random() < config.depth_noise_probability:
+        depth = apply_depth_noise(depth, camera, generator)
+    return rgb, depth
+
+
+def _annotate_and_write(config: DatasetConfig, camera, models, chunk_dir: Path, frame: _Frame):
+    """Adds the sensor noise, writes one image's files and returns
+    (scene_camera entry, scene_gt entries, scene_gt_info entries, rgb sha256).
+
+    Draws only from the frame's own noise generator, so it runs on the writer thread
+    while the next image renders (cv2 and numpy release the GIL for the heavy parts).
+    """
+    K = camera.K()
+    name = f"{frame.im_id:06d}"
+    rgb, depth = _add_sensor_noise(config, camera, frame.noise_generator, frame.rgb, frame.depth)
+    rgb_path = chunk_dir / "rgb" / f"{name}.jpg"
+    bop.write_rgb(rgb_path, rgb)
+    depth_values = _encode_depth(depth, config.depth_scale)
+    _imwrite(chunk_dir / "depth" / f"{name}.png", depth_values, _PNG_FAST)
+    depth_valid = depth_values > 0
+    X_CW = frame.X_WC.inverse()
+    camera_entry = {
+        "cam_K": [float(v) for v in K.reshape(9)],
+        "depth_scale": float(config.depth_scale),
+        "cam_R_w2c": [float(v) for v in X_CW.rotation().matrix().reshape(9)],
+        "cam_t_w2c": [float(v) * 1000.0 for v in X_CW.translation()],
+    }
+    pad = max(camera.width, camera.height)
+    gts, infos = [], []
+    for gt_index, (obj_id, X_CO) in enumerate(((PEG_OBJ_ID, frame.X_CO1), (SLAB_OBJ_ID, X_CW @ frame.X_WO2))):
+        R, p = X_CO.rotation().matrix(), X_CO.translation()
+        gts.append(bop.gt_entry(obj_id, R, p))
+        vertices_mm, faces = models[obj_id]
+        crop, x0, y0 = _rasterize_model(vertices_mm, faces, R, p * 1000.0, K, camera.width, camera.height, pad)
+        visib = frame.label == obj_id
+        # The in-image part of the silhouette, united with the visible pixels (mask >= mask_visib).
+        in_image = visib.copy()
+        ix0, iy0 = max(x0, 0), max(y0, 0)
+        ix1, iy1 = min(x0 + crop.shape[1], camera.width), min(y0 + crop.shape[0], camera.height)
+        overlap = ix1 > ix0 and iy1 > iy0
+        if overlap:
+            in_image[iy0:iy1, ix0:ix1] |= crop[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
+        outside = int(np.count_nonzero(crop)) - (int(np.count_nonzero(crop[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0])) if overlap else 0)
+        px_all = int(np.count_nonzero(in_image)) + outside
+        px_visib = int(np.count_nonzero(visib))
+        infos.append({
+            "bbox_obj": _union_bbox(bop.mask_bbox(in_image), bop.crop_bbox(crop, x0, y0)),
+            "bbox_visib": bop.mask_bbox(visib),
+            "px_count_all": px_all,
+            "px_count_valid": int(np.count_nonzero(in_image & depth_valid)),
+            "px_count_visib": px_visib,
+            "visib_fract": float(px_visib / px_all) if px_all else 0.0,
+        })
+        # 1-bit PNGs as bop.write_mask (read back as 0 / 255).
+        mask_name = f"{name}_{gt_index:06d}.png"
+        _imwrite(chunk_dir / "mask" / mask_name, in_image.view(np.uint8) * np.uint8(255), _PNG_BILEVEL_FAST)
+        _imwrite(chunk_dir / "mask_visib" / mask_name, visib.view(np.uint8) * np.uint8(255), _PNG_BILEVEL_FAST)
+    return camera_entry, gts, infos, _image_sha(rgb_path)
+
+
 def render_chunk(config: DatasetConfig, chunk_index: int, chunk_dir: Path, fail_for_test: bool = False) -> dict:
     """Renders chunk `chunk_index` into `chunk_dir` (a fresh folder) and returns its summary.
 
     Writes the done marker last. The result depends only on (config, chunk_index).
     """
-    from hdlr.diagrams.camera import apply_depth_noise
-
     if fail_for_test:
         raise RuntimeError(f"chunk {chunk_index}: failure requested by the caller")
     start = time.perf_counter()
     camera = camera_config(config)
-    K = camera.K()
     count = config.chunk_sizes()[chunk_index]
     generator = np.random.default_rng([int(config.seed), int(chunk_index)])
     chunk_dir = Path(chunk_dir)
@@ -447,8 +661,15 @@ def render_chunk(config: DatasetConfig, chunk_index: int, chunk_dir: Path, fail_
     models = {obj_id: bop.load_ply(BOP_MODELS_DIR / f"obj_{obj_id:06d}.ply") for obj_id in (PEG_OBJ_ID, SLAB_OBJ_ID)}
     vertices_m = {obj_id: v / 1000.0 for obj_id, (v, _) in models.items()}
     scene_camera, scene_gt, scene_gt_info, checksums = {}, {}, {}, {}
-    pad = max(camera.width, camera.height)
-    with tempfile.TemporaryDirectory(prefix="hdlr_textures_") as tmp:
+
+    def collect(im_id, future):
+        scene_camera[str(im_id)], scene_gt[str(im_id)], scene_gt_info[str(im_id)], checksums[f"{im_id:06d}"] = future.result()
+
+    # Image files and annotations are written on one thread while the next image renders;
+    # results are collected in image order and all of them before the JSON files and the marker.
+    pending = deque()
+    with tempfile.TemporaryDirectory(prefix="hdlr_textures_") as tmp, \
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="hdlr_dataset_writer") as writer:
         texture_dir = Path(tmp)
         obj_paths = {PEG_OBJ_ID: _bare_obj(PEG_OBJ_PATH, texture_dir / "peg.obj"),
                      SLAB_OBJ_ID: _bare_obj(SLAB_OBJ_PATH, texture_dir / "slab.obj")}
@@ -467,57 +688,18 @@ def render_chunk(config: DatasetConfig, chunk_index: int, chunk_dir: Path, fail_
             rgb = np.array(setting.sensor.color_image_output_port().Eval(sensor_context).data[:, :, :3])
             depth = np.array(setting.sensor.depth_image_32F_output_port().Eval(sensor_context).data[:, :, 0])
             label = np.array(setting.sensor.label_image_output_port().Eval(sensor_context).data[:, :, 0])
-            # Sensor noise.
-            rgb_std = generator.uniform(0.0, config.rgb_noise_std_max)
-            if rgb_std > 0:
-                # Uniform integer noise of the drawn std (cheaper than Gaussian, same second moment).
-                half_width = max(int(round(rgb_std * math.sqrt(3.0))), 1)
-                noise = generator.integers(-half_width, half_width + 1, rgb.shape, dtype=np.int16)
-                rgb = np.clip(rgb.astype(np.int16) + noise, 0, 255).astype(np.uint8)
-            if generator.random() < config.depth_noise_probability:
-                depth = apply_depth_noise(depth, camera, generator)
-            name = f"{im_id:06d}"
-            bop.write_rgb(chunk_dir / "rgb" / f"{name}.jpg", rgb)
-            depth_values = bop.write_depth(chunk_dir / "depth" / f"{name}.png", depth, config.depth_scale)
-            X_CW = X_WC.inverse()
-            scene_camera[str(im_id)] = {
-                "cam_K": [float(v) for v in K.reshape(9)],
-                "depth_scale": float(config.depth_scale),
-                "cam_R_w2c": [float(v) for v in X_CW.rotation().matrix().reshape(9)],
-                "cam_t_w2c": [float(v) * 1000.0 for v in X_CW.translation()],
-            }
-            gts, infos = [], []
-            for gt_index, (obj_id, X_CO) in enumerate(((PEG_OBJ_ID, X_CO1), (SLAB_OBJ_ID, X_CW @ X_WO2))):
-                R, p = X_CO.rotation().matrix(), X_CO.translation()
-                gts.append(bop.gt_entry(obj_id, R, p))
-                vertices_mm, faces = models[obj_id]
-                crop, x0, y0 = bop.rasterize_model(vertices_mm, faces, R, p * 1000.0, K, camera.width, camera.height, pad)
-                visib = label == obj_id
-                # The in-image part of the silhouette, united with the visible pixels (mask >= mask_visib).
-                in_image = visib.copy()
-                ix0, iy0 = max(x0, 0), max(y0, 0)
-                ix1, iy1 = min(x0 + crop.shape[1], camera.width), min(y0 + crop.shape[0], camera.height)
-                if ix1 > ix0 and iy1 > iy0:
-                    in_image[iy0:iy1, ix0:ix1] |= crop[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
-                outside = int(crop.sum()) - (int(crop[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0].sum()) if ix1 > ix0 and iy1 > iy0 else 0)
-                px_all = int(in_image.sum()) + outside
-                px_visib = int(visib.sum())
-                bbox_in = bop.mask_bbox(in_image)
-                bbox_crop = bop.crop_bbox(crop, x0, y0)
-                infos.append({
-                    "bbox_obj": _union_bbox(bbox_in, bbox_crop),
-                    "bbox_visib": bop.mask_bbox(visib),
-                    "px_count_all": px_all,
-                    "px_count_valid": int(np.count_nonzero(in_image & (depth_values > 0))),
-                    "px_count_visib": px_visib,
-                    "visib_fract": float(px_visib / px_all) if px_all else 0.0,
-                })
-                mask_name = f"{name}_{gt_index:06d}.png"
-                bop.write_mask(chunk_dir / "mask" / mask_name, in_image)
-                bop.write_mask(chunk_dir / "mask_visib" / mask_name, visib)
-            scene_gt[str(im_id)] = gts
-            scene_gt_info[str(im_id)] = infos
-            checksums[name] = _image_sha(chunk_dir / "rgb" / f"{name}.jpg")
+            # Sensor noise, files and annotations on the writer thread. The noise draws from the
+            # image's own child stream of the chunk's seed (not from `generator`), so the result
+            # does not depend on the threads' timing. (Not default_rng([seed, chunk, im_id]):
+            # SeedSequence ignores trailing zeros, image 0 would repeat the chunk's stream.)
+            noise_generator = np.random.default_rng(
+                np.random.SeedSequence([int(config.seed), int(chunk_index)], spawn_key=(im_id,)))
+            pending.append((im_id, writer.submit(_annotate_and_write, config, camera, models, chunk_dir,
+                                                 _Frame(im_id, rgb, depth, label, X_WC, X_WO2, X_CO1, noise_generator))))
+            while len(pending) > _WRITE_QUEUE:
+                collect(*pending.popleft())
+        while pending:
+            collect(*pending.popleft())
     bop.write_json(chunk_dir / "scene_camera.json", scene_camera)
     bop.write_json(chunk_dir / "scene_gt.json", scene_gt)
     bop.write_json(chunk_dir / "scene_gt_info.json", scene_gt_info)

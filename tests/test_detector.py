@@ -29,6 +29,19 @@ def test_targets_decode_to_their_boxes():
         assert det.score > 0.99
 
 
+def test_boxes_are_clipped_to_the_image_when_its_size_is_given():
+    config = DetectorConfig()
+    scale = 0.25
+    boxes = {1: [1200.0, 600.0, 160.0, 200.0], 2: [-40.0, 100.0, 300.0, 222.0]}  # past the border
+    out_hw = (192 // CenterNetDetector.stride, 320 // CenterNetDetector.stride)
+    outputs = _as_outputs(*detection_targets(boxes, config, scale, out_hw)[:3])
+    unclipped = {d.obj_id: d.box_xywh for d in decode_detections(*outputs, config, scale)}
+    clipped = {d.obj_id: d.box_xywh for d in decode_detections(*outputs, config, scale, (1280, 720))}
+    assert unclipped[1][0] + unclipped[1][2] > 1300 and unclipped[2][0] < -30
+    assert np.allclose(clipped[1], [1200, 600, 80, 120], atol=0.5), clipped[1]
+    assert np.allclose(clipped[2], [0, 100, 260, 222], atol=0.5), clipped[2]
+
+
 def test_absent_object_has_an_empty_heatmap():
     heatmap, _, _, reg_mask = detection_targets({2: [10, 10, 50, 50]}, DetectorConfig(), 0.5, (30, 40))
     assert heatmap[0].max() == 0 and reg_mask[0].sum() == 0

@@ -160,5 +160,9 @@ def test_estimator_flag_switches_edge_refinement():
         estimate = pipeline._estimate_object(obj_id, det, crop, mask_prob, code_prob, K, 1.0, K, None, image, [])
         assert estimate.ok and estimate.edge_refined == flag
         assert estimate.source == ("zebrapose-cpu+edges" if flag else "zebrapose-cpu")
+        # The score verifies the pose: the contour found on edges when refined, else PnP inliers.
+        verification = estimate.edge_support if flag else estimate.inlier_ratio
+        assert estimate.score == pytest.approx(0.9 * verification)
+        assert (estimate.edge_support > 0.8) if flag else (estimate.edge_support == 0.0)
         errors[flag] = np.linalg.norm(estimate.X_CO.translation() * 1000.0 - t)
     assert errors[False] > 4.0 and errors[True] < 1.5, errors

@@ -33,26 +33,27 @@ def fresh_set(tmp_path_factory):
 
 def test_loose_floors_on_fresh_renders(pipeline, fresh_set):
     result = evaluate_pipeline(pipeline, fresh_set)
-    # RGB only, measured on 100 test images: peg 3.3 / 4.6 / 17 mm, 2.3 deg, MSSD 0.77; slab
-    # 2.1 / 2.3 / 12 mm, 5.6 deg, MSSD 0.87 (hdlr/models/weights/README.md). Looser for 8 images.
+    # RGB only (PnP + edge refinement, the default), measured on 100 test images: every median
+    # under 1 mm and 0.3 deg, MSSD >= 0.88 (hdlr/models/weights/README.md). Looser for 8 images,
+    # but at the RGB-only floors (2 / 2 / 6 mm, 1 deg).
     for name, m in result.metrics.items():
         assert m["detection_ap50"] >= 0.8, (name, m)
         assert m["estimates"] >= 0.75 * m["targets"], (name, m)
-        assert m["mssd_recall"] >= 0.5, (name, m)
-        assert m["abs_tx_mm"]["median"] <= 8 and m["abs_ty_mm"]["median"] <= 8, (name, m)
-        assert m["abs_tz_mm"]["median"] <= 40, (name, m)
-        assert m["rotation_error_deg"]["median"] <= 10, (name, m)
+        assert m["mssd_recall"] >= 0.6, (name, m)
+        assert m["abs_tx_mm"]["median"] <= 2 and m["abs_ty_mm"]["median"] <= 2, (name, m)
+        assert m["abs_tz_mm"]["median"] <= 6, (name, m)
+        assert m["rotation_error_deg"]["median"] <= 1, (name, m)
 
 
 def test_depth_refinement_fixes_the_range(fresh_set):
     refined = PoseEstimatorPipeline.load_default(depth_refine=True, config=PipelineConfig(threads=1))
     result = evaluate_pipeline(refined, fresh_set)
-    # Measured on 100 test images: every median under 1 mm and 0.2 deg.
+    # Measured on 100 test images: every median under 0.2 mm and 0.05 deg.
     for name, m in result.metrics.items():
         assert m["mssd_recall"] >= 0.7, (name, m)
-        assert m["abs_tx_mm"]["median"] <= 3 and m["abs_ty_mm"]["median"] <= 3, (name, m)
-        assert m["abs_tz_mm"]["median"] <= 5, (name, m)
-        assert m["rotation_error_deg"]["median"] <= 2, (name, m)
+        assert m["abs_tx_mm"]["median"] <= 1 and m["abs_ty_mm"]["median"] <= 1, (name, m)
+        assert m["abs_tz_mm"]["median"] <= 3, (name, m)
+        assert m["rotation_error_deg"]["median"] <= 0.5, (name, m)
 
 
 def test_bad_images_give_no_estimate_with_a_reason(pipeline):

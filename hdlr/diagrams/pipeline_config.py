@@ -40,9 +40,10 @@ class PerceptionConfig:
     # weights are short of the floors; see hdlr/models/weights/README.md).
     depth_refine: bool = True
     # Estimates scored below this are published as "no estimate". The networks' score is the
-    # detection confidence times the PnP inlier ratio, so accurate estimates of the peg (a thin,
-    # partly visible object) score 0.05-0.1; the consistency checks and the GMA filter are
-    # what reject outliers.
+    # detection confidence times the pose's verification (the fraction of the model contour found
+    # on image edges, or the PnP inlier ratio when the edge refinement did not apply): the peg, a
+    # thin object on a busy background, detects at 0.07-0.35, so correct peg estimates score
+    # 0.05-0.3. The consistency checks and the GMA filter are what reject outliers.
     min_score: float = 0.02
     # Camera trajectory for the motion-based calibration: "visual" (VisualOdometry on the
     # 640x480 stream, the paper's method) or "oracle" (the true camera pose plus noise, for

@@ -99,10 +99,13 @@ def prepare_image(rgb: np.ndarray, K: np.ndarray, focal_px: float):
     return tensor, size[0] / w
 
 
-def decode_detections(heatmap_logits, offset, log_size, config: DetectorConfig, scale: float) -> list[Detection]:
+def decode_detections(heatmap_logits, offset, log_size, config: DetectorConfig, scale: float,
+                      image_size: tuple[int, int] | None = None) -> list[Detection]:
     """The highest peak per class of one image's outputs (batch of 1) -> Detections in original pixels.
 
-    `scale` is input pixels per original pixel (from `prepare_image`).
+    `scale` is input pixels per original pixel (from `prepare_image`). With `image_size` (width,
+    height) the boxes are clipped to the image, as the visible boxes they are trained on are: an
+    object cut by the border otherwise gets a box reaching past it.
     """
     stride = CenterNetDetector.stride
     prob = torch.sigmoid(heatmap_logits[0])
@@ -121,6 +124,10 @@ def decode_detections(heatmap_logits, offset, log_size, config: DetectorConfig, 
         w_orig, h_orig = bw / scale, bh / scale
         x0 = (cx + 0.5) / scale - 0.5 - (w_orig - 1) / 2
         y0 = (cy + 0.5) / scale - 0.5 - (h_orig - 1) / 2
+        if image_size is not None:
+            x1, y1 = min(x0 + w_orig, image_size[0]), min(y0 + h_orig, image_size[1])
+            x0, y0 = max(x0, 0.0), max(y0, 0.0)
+            w_orig, h_orig = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
         detections.append(Detection(obj_id, (x0, y0, w_orig, h_orig), score))
     return detections
 

@@ -53,9 +53,12 @@ class PipelineConfig:
     working_focal_px: float = 384.0
     # Crop side = this times the larger side of the detected box.
     crop_scale: float = 1.3
-    # Detections scoring less are "no detection" (on the validation render data/val720 the lowest
-    # correct peg detection scored 0.19, the lowest slab one 0.70).
-    detection_threshold: float = 0.1
+    # Detections scoring less are "no detection": below the lowest correct detection on a validation
+    # render. For the fine-tuned detector on data/val720b (150 images, seed 2001, 35 % approach views)
+    # the lowest correct peg detection scored 0.078, the lowest slab one 0.066 (wrong ones: 0.09 and
+    # 0.45 for the peg); the first detector's were 0.19 / 0.70 on data/val720 and it used 0.1. Wrong
+    # boxes that pass are left to PnP's inlier ratio and the consistency checks.
+    detection_threshold: float = 0.05
     # Refine the PnP pose on the image's edges (RGB only, model contours; edge_refinement.py). Runs
     # before depth refinement, which then starts from the edge-refined pose. On by default: on
     # data/test720 it takes the RGB-only medians under the floors and does not hurt the depth
@@ -77,6 +80,9 @@ class PoseEstimate:
 
     obj_id: int
     X_CO: object | None  # pydrake.math.RigidTransform
+    # Confidence: the detection score times the pose's verification, which is the fraction of the
+    # model's projected contour found on image edges (within 1.5 px) when the edge refinement
+    # applied, else the PnP inlier ratio.
     score: float
     inliers: int = 0
     inlier_ratio: float = 0.0
@@ -87,6 +93,7 @@ class PoseEstimate:
     detection_score: float = 0.0
     depth_refined: bool = False
     edge_refined: bool = False
+    edge_support: float = 0.0  # fraction of contour samples on an edge at the final RGB pose
     # Visible-mask pixels (image coordinates) the pose came from, for drawing and depth refinement.
     mask_uv: np.ndarray | None = field(default=None, repr=False)
 
@@ -236,7 +243,8 @@ class PoseEstimatorPipeline:
 
         with torch.no_grad():
             tensor, det_scale = prepare_image(rgb, K, self.detector.config.focal_px)
-            detections = {d.obj_id: d for d in decode_detections(*self.detector(tensor), self.detector.config, det_scale)}
+            detections = {d.obj_id: d for d in decode_detections(*self.detector(tensor), self.detector.config, det_scale,
+                                                                 (rgb.shape[1], rgb.shape[0]))}
         s = self.config.working_focal_px / K[0, 0]
         h, w = rgb.shape[:2]
         size = (max(1, int(round(w * s))), max(1, int(round(h * s))))
@@ -290,11 +298,12 @@ class PoseEstimatorPipeline:
         if depth_mm is not None:
             # Depth refinement wants the mask at the depth image's full resolution, not the 64 x 64 grid.
             uv = _full_resolution_mask(mask_prob, crop, s, depth_mm.shape, self.config.pnp.mask_threshold)
-        source, refined, edge_refined = SOURCE_NETWORK, False, False
+        source, refined, edge_refined, support = SOURCE_NETWORK, False, False, 0.0
         if self.config.rgb_refine and rgb is not None:
             edge = refine_pose_with_edges(R, t, rgb, K, self._edges(obj_id), self.config.edges,
                                           MaskSampler.from_crop(mask_prob, crop, s), others)
             R, t, edge_refined = edge.R_CM, edge.t_CM_mm, edge.applied
+            support = edge.support_after if edge.applied else 0.0
             source += "+edges" if edge_refined else ""
         if depth_mm is not None:
             method = self.config.depth.method_for(obj_id)
@@ -308,8 +317,10 @@ class PoseEstimatorPipeline:
 
         R = _orthonormal(R)
         X_CO = RigidTransform(RotationMatrix(R), t / 1000.0)
-        return PoseEstimate(obj_id, X_CO, float(det.score * pnp.inlier_ratio), pnp.inliers, pnp.inlier_ratio,
-                            source=source, depth_refined=refined, edge_refined=edge_refined, mask_uv=uv, **base)
+        verification = support if edge_refined else pnp.inlier_ratio
+        return PoseEstimate(obj_id, X_CO, float(det.score * verification), pnp.inliers, pnp.inlier_ratio,
+                            source=source, depth_refined=refined, edge_refined=edge_refined,
+                            edge_support=support, mask_uv=uv, **base)
 
 
 def _full_resolution_mask(mask_prob, crop_w: SquareCrop, s: float, shape, threshold: float):

@@ -39,6 +39,11 @@ def test_each_check_rejects_with_its_reason():
     jump = RigidTransform([0.3, 0.1, 1.0])
     out, _ = _checked((X_CO1_NOMINAL, SLAB), (X_CO1_NOMINAL, jump))
     assert out.get(2).reason.startswith("rejected: jump")
+    # Against a stale look (an outlier accepted long ago, or the object unseen while the crane
+    # moved) the jump check does not apply: the next plausible estimate re-anchors it.
+    stale = [(X_CO1_NOMINAL, SLAB)] + [(X_CO1_NOMINAL, None)] * 4 + [(X_CO1_NOMINAL, jump)]
+    out, _ = _checked(*stale)
+    assert out.get(2).valid, out.get(2).reason
     nan = RigidTransform([np.nan, 0.0, 1.0])
     out, _ = _checked((X_CO1_NOMINAL, nan))
     assert "non-finite" in out.get(2).reason and not out.get(2).valid

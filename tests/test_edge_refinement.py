@@ -166,3 +166,37 @@ def test_estimator_flag_switches_edge_refinement():
         assert (estimate.edge_support > 0.8) if flag else (estimate.edge_support == 0.0)
         errors[flag] = np.linalg.norm(estimate.X_CO.translation() * 1000.0 - t)
     assert errors[False] > 4.0 and errors[True] < 1.5, errors
+
+
+def test_prior_pose_rescues_a_failed_pnp_and_is_never_taken_unconfirmed():
+    """The peg's nominal mount as a second start: when the network's codes are garbage (PnP fails
+    or lands far off), the refined prior wins on edge support ("+prior"); on an image without the
+    object the prior gives no estimate rather than a made-up pose."""
+    from types import SimpleNamespace
+
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    from hdlr.perception.estimator import PipelineConfig, PoseEstimatorPipeline
+
+    obj_id = 1
+    R, _ = cv2.Rodrigues(POSES[obj_id][0])
+    t = POSES[obj_id][1]
+    image, _ = _render(obj_id, R, t)
+    crop, mask_prob, code_prob, centroids, box = _pipeline_inputs(obj_id, R, t, bits=12)
+    garbage = np.random.default_rng(0).random(code_prob.shape).astype(np.float32)
+    R_prior, t_prior = _perturbed(R, t, 1.5, [3.0, -2.0, 4.0])  # a mount offset of a few mm, deg
+    prior = RigidTransform(RotationMatrix(R_prior), t_prior / 1000.0)
+    det = SimpleNamespace(box_xywh=box, score=0.5)
+    pipeline = PoseEstimatorPipeline(None, {}, {obj_id: centroids}, PipelineConfig())
+    plain = pipeline._estimate_object(obj_id, det, crop, mask_prob, garbage, K, 1.0, K, None, image, [])
+    helped = pipeline._estimate_object(obj_id, det, crop, mask_prob, garbage, K, 1.0, K, None, image, [],
+                                       prior)
+    assert helped.ok and helped.from_prior and "+prior+edges" in helped.source
+    assert np.linalg.norm(helped.X_CO.translation() * 1000.0 - t) < 1.5
+    assert _angle(obj_id, helped.X_CO.rotation().matrix(), R) < 0.3
+    assert not plain.ok or np.linalg.norm(plain.X_CO.translation() * 1000.0 - t) > 10.0
+    blank = np.full_like(image, 50)
+    nothing = pipeline._estimate_object(obj_id, det, crop, mask_prob, garbage, K, 1.0, K, None, blank, [], prior)
+    assert not nothing.ok or not nothing.from_prior
+    if not nothing.ok:
+        assert nothing.reason

@@ -51,6 +51,11 @@ class OdometrySceneConfig:
     texture_size: int = 1024
     texture_scales: list[int] = dataclasses.field(default_factory=lambda: [16, 64, 256])
     texture_seed: int = 7
+    # "two_colour": the blobs blend two random colours per texture (the family of the dataset's
+    # background textures, so the pose networks have seen such surfaces); "full": independent
+    # random colours per blob (harder for the pose networks; measured: the peg was lost in 4 of
+    # 5 campaign cases' first views).
+    palette: str = "two_colour"
     # Clutter boxes standing on the floor: x, y [m] of the centre, width and height [m] each
     # (low ones near the slab, tall ones further out so a camera looking level sees some too).
     boxes: list[list[float]] = dataclasses.field(default_factory=lambda: [
@@ -95,16 +100,26 @@ def odometry_texture(config: OdometrySceneConfig, index: int) -> str:
 
     folder = Path(tempfile.gettempdir()) / "hdlr_odometry_textures"
     folder.mkdir(parents=True, exist_ok=True)
+    if config.palette not in ("two_colour", "full"):
+        raise ValueError(f"odometry_scene.palette must be two_colour or full, got {config.palette!r}")
     scales = "-".join(str(s) for s in config.texture_scales)
-    path = folder / f"texture_{config.texture_seed}_{index}_{config.texture_size}_{scales}.png"
+    path = folder / (f"texture_{config.texture_seed}_{index}_{config.texture_size}_{scales}_"
+                     f"{config.palette}.png")
     if not path.is_file():
         rng = np.random.default_rng([config.texture_seed, index])
         size = config.texture_size
-        image = np.zeros((size, size, 3), np.float32)
+        channels = 3 if config.palette == "full" else 1
+        image = np.zeros((size, size, channels), np.float32)
         for cells in config.texture_scales:
-            noise = rng.uniform(0.0, 1.0, (cells, cells, 3)).astype(np.float32)
-            image += cv2.resize(noise, (size, size), interpolation=cv2.INTER_CUBIC)
-        image = 255.0 * (image - image.min()) / np.ptp(image)
+            noise = rng.uniform(0.0, 1.0, (cells, cells, channels)).astype(np.float32)
+            image += cv2.resize(noise, (size, size), interpolation=cv2.INTER_CUBIC).reshape(
+                size, size, channels)
+        image = (image - image.min()) / np.ptp(image)
+        if config.palette == "two_colour":
+            c0, c1 = rng.uniform(0.1, 0.9, 3), rng.uniform(0.1, 0.9, 3)
+            c1 = c1 if abs(c1.mean() - c0.mean()) > 0.25 else 1.0 - c0  # keep an intensity step
+            image = (1.0 - image) * c0 + image * c1
+        image = 255.0 * image
         temporary = path.with_suffix(f".{np.random.default_rng().integers(1 << 30)}.png")
         cv2.imwrite(str(temporary), image.astype(np.uint8))
         temporary.replace(path)  # atomic: parallel builds never read half a file

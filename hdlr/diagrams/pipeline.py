@@ -91,8 +91,11 @@ def make_estimator(scenario: Scenario, config: PipelineConfig, vision: VisionSta
         raise ValueError(f"perception.estimator must be auto, network or oracle, got {choice!r}")
     if choice in ("auto", "network"):
         if NetworkEstimator.available():
+            priors = {}
+            if config.perception.peg_prior:
+                priors[PEG_OBJ_ID] = vision.X_FC.inverse() @ nominal_peg_mount(scenario.scene.objects)
             try:
-                return NetworkEstimator.load_default(K, config.perception.depth_refine)
+                return NetworkEstimator.load_default(K, config.perception.depth_refine, priors)
             except Exception as error:  # missing/corrupt weights (WeightsError), no torch, …
                 if choice == "network":
                     raise ValueError(f"network estimator unavailable: {error}") from None

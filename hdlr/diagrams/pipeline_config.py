@@ -45,6 +45,11 @@ class PerceptionConfig:
     # thin object on a busy background, detects at 0.07-0.35, so correct peg estimates score
     # 0.05-0.3. The consistency checks and the GMA filter are what reject outliers.
     min_score: float = 0.02
+    # The peg rides on the wrist at a known nominal mount (its offset is a few mm and degrees): the
+    # networks' edge refinement also starts from that pose, and the start whose contour the image's
+    # edges support better wins (estimates then say "+prior"). The pose network's PnP alone loses
+    # the peg against some cluttered backgrounds; no estimate is made without image support.
+    peg_prior: bool = True
     # Camera trajectory for the motion-based calibration: "visual" (VisualOdometry on the
     # 640x480 stream, the paper's method) or "oracle" (the true camera pose plus noise, for
     # fast control tests; labelled as such in every output).
@@ -65,6 +70,9 @@ class ConsistencyConfig:
     # Largest change between consecutive accepted estimates of one object (m, deg).
     max_jump: float = 0.10
     max_jump_angle_deg: float = 15.0
+    # ... checked only against an accepted look at most this old (s): a stale or outlying last
+    # estimate would otherwise reject every later one (measured: a campaign case locked out).
+    jump_max_age_s: float = 1.0
     # The peg rides on the wrist: its estimate must lie this close to the nominal mount (m, deg).
     peg_mount_tolerance: float = 0.03
     peg_mount_tolerance_deg: float = 8.0

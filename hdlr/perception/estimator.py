@@ -94,6 +94,7 @@ class PoseEstimate:
     depth_refined: bool = False
     edge_refined: bool = False
     edge_support: float = 0.0  # fraction of contour samples on an edge at the final RGB pose
+    from_prior: bool = False  # the edge refinement started from the given prior pose, not PnP's
     # Visible-mask pixels (image coordinates) the pose came from, for drawing and depth refinement.
     mask_uv: np.ndarray | None = field(default=None, repr=False)
 
@@ -227,8 +228,14 @@ class PoseEstimatorPipeline:
             self._icp_targets[obj_id] = (points, np.asarray(cloud.normals), model_tree(points))
         return self._icp_targets[obj_id]
 
-    def estimate(self, color_rgb, depth_m=None, K=None) -> dict:
-        """{obj_id: PoseEstimate} for one RGB image (H, W, 3) uint8, an optional depth image (H, W) in m, and K."""
+    def estimate(self, color_rgb, depth_m=None, K=None, priors: dict | None = None) -> dict:
+        """{obj_id: PoseEstimate} for one RGB image (H, W, 3) uint8, an optional depth image (H, W) in m, and K.
+
+        `priors` {obj_id: X_CO (RigidTransform, m)}: a known approximate pose of an object (the peg's
+        nominal mount on the wrist). It is a second starting pose for the edge refinement besides PnP's;
+        the start whose refined contour is better supported by the image's edges wins (`from_prior`).
+        A prior never replaces a detection, and an unconfirmed prior gives no estimate.
+        """
         import torch
 
         torch.set_num_threads(max(1, self.config.threads))
@@ -272,7 +279,7 @@ class PoseEstimatorPipeline:
             # Edge refinement skips contour samples that another object's mask covers.
             others = [MaskSampler.from_crop(m[1], m[0], s) for i, m in maps.items() if i != obj_id] if self.config.rgb_refine else []
             results[obj_id] = self._estimate_object(obj_id, detections[obj_id], crop, mask_prob, code_prob, K_w, s, K,
-                                                    depth_mm, rgb, others)
+                                                    depth_mm, rgb, others, (priors or {}).get(obj_id))
         return {i: results[i] for i in ids}
 
     def _network_maps(self, obj_id, working, box_w):
@@ -287,24 +294,45 @@ class PoseEstimatorPipeline:
             mask_logits, code_logits = network(image)
         return crop, torch.sigmoid(mask_logits[0, 0]).numpy(), torch.sigmoid(code_logits[0]).numpy()
 
-    def _estimate_object(self, obj_id, det, crop, mask_prob, code_prob, K_w, s, K, depth_mm, rgb=None, others=()):
+    def _estimate_object(self, obj_id, det, crop, mask_prob, code_prob, K_w, s, K, depth_mm, rgb=None, others=(),
+                         prior=None):
         uv_w, p_M, _ = correspondences_from_codes(mask_prob, code_prob, crop, self.leaf_centroids[obj_id], self.config.pnp)
         pnp = solve_pnp(uv_w, p_M, K_w, self.config.pnp)
         base = dict(detection_box=det.box_xywh, detection_score=det.score)
-        if pnp.R_CM is None:
+        refine_edges = self.config.rgb_refine and rgb is not None
+        use_prior = prior is not None and refine_edges
+        if pnp.R_CM is None and not use_prior:
             return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio, reason=pnp.reason, **base)
         uv = (uv_w + 0.5) / s - 0.5
-        R, t = pnp.R_CM, pnp.t_CM_mm
         if depth_mm is not None:
             # Depth refinement wants the mask at the depth image's full resolution, not the 64 x 64 grid.
             uv = _full_resolution_mask(mask_prob, crop, s, depth_mm.shape, self.config.pnp.mask_threshold)
-        source, refined, edge_refined, support = SOURCE_NETWORK, False, False, 0.0
-        if self.config.rgb_refine and rgb is not None:
-            edge = refine_pose_with_edges(R, t, rgb, K, self._edges(obj_id), self.config.edges,
-                                          MaskSampler.from_crop(mask_prob, crop, s), others)
-            R, t, edge_refined = edge.R_CM, edge.t_CM_mm, edge.applied
-            support = edge.support_after if edge.applied else 0.0
-            source += "+edges" if edge_refined else ""
+        source, refined, edge_refined, support, from_prior = SOURCE_NETWORK, False, False, 0.0, False
+        R, t = pnp.R_CM, pnp.t_CM_mm
+        if refine_edges:
+            starts = [] if pnp.R_CM is None else [(False, pnp.R_CM, pnp.t_CM_mm)]
+            if use_prior:
+                starts.append((True, prior.rotation().matrix(), 1000.0 * prior.translation()))
+            mask = MaskSampler.from_crop(mask_prob, crop, s)
+            best, best_support = None, -1.0
+            for is_prior, R0, t0 in starts:
+                # The prior start trusts no network mask: when the prior is needed, the networks are
+                # what failed, and an object with a prior (the peg on the wrist) is the one nearest to
+                # the camera, which the other object's mask cannot hide.
+                edge = refine_pose_with_edges(R0, t0, rgb, K, self._edges(obj_id), self.config.edges,
+                                              None if is_prior else mask, [] if is_prior else others)
+                # Contour samples confirmed on image edges: a far-off pose with a tiny, partly
+                # matching contour must not beat the object's whole outline.
+                confirmed = edge.support_after * edge.matches
+                if edge.applied and confirmed > best_support:
+                    best, best_support = (is_prior, edge), confirmed
+            if best is None and pnp.R_CM is None:
+                return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,
+                                    reason=f"{pnp.reason}; the prior pose is not confirmed by the image's edges", **base)
+            if best is not None:
+                from_prior, edge = best
+                R, t, edge_refined, support = edge.R_CM, edge.t_CM_mm, True, edge.support_after
+                source += ("+prior" if from_prior else "") + "+edges"
         if depth_mm is not None:
             method = self.config.depth.method_for(obj_id)
             points, normals, tree = self._icp_target(obj_id) if method == "icp" else (None, None, None)
@@ -320,7 +348,7 @@ class PoseEstimatorPipeline:
         verification = support if edge_refined else pnp.inlier_ratio
         return PoseEstimate(obj_id, X_CO, float(det.score * verification), pnp.inliers, pnp.inlier_ratio,
                             source=source, depth_refined=refined, edge_refined=edge_refined,
-                            edge_support=support, mask_uv=uv, **base)
+                            edge_support=support, from_prior=from_prior, mask_uv=uv, **base)
 
 
 def _full_resolution_mask(mask_prob, crop_w: SquareCrop, s: float, shape, threshold: float):

@@ -15,7 +15,7 @@ from hdlr.systems.pose_estimator import EstimateSet
 @dataclasses.dataclass(frozen=True)
 class _CheckerState:
     last_stamp: float
-    previous: tuple  # ((obj_id, X_CO of the last accepted estimate), …)
+    previous: tuple  # ((obj_id, (X_CO, image stamp) of the last accepted estimate), …)
     published: EstimateSet
     rejected: int  # estimates rejected so far
 
@@ -85,8 +85,11 @@ class ConsistencyChecker(LeafSystem):
                 label = "peg mount"
             else:
                 why, label = "", ""
-            if not why:
-                why = vision_control.check_jump(X, previous.get(estimate.obj_id), c)
+            last = previous.get(estimate.obj_id)
+            if not why and last is not None and estimates.stamp - last[1] <= c.jump_max_age_s:
+                # Only against a recent look: an outlier that slipped through (or a move made
+                # while the object was not seen) must not lock every later estimate out.
+                why = vision_control.check_jump(X, last[0], c)
                 label = "jump"
             if why:
                 reasons[estimate.obj_id] = f"{label}: {why}"
@@ -101,7 +104,7 @@ class ConsistencyChecker(LeafSystem):
                 estimate = dataclasses.replace(
                     estimate, reason=f"rejected: {reasons[estimate.obj_id]}")
             elif estimate.valid:
-                previous[estimate.obj_id] = estimate.X_CO
+                previous[estimate.obj_id] = (estimate.X_CO, estimates.stamp)
             out.append(estimate)
         checked = EstimateSet(estimates.stamp, estimates.published,
                               f"{estimates.source}+checked", tuple(out))

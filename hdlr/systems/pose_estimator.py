@@ -120,9 +120,12 @@ class NetworkEstimator:
     needs_image = True
     needs_truth = False
 
-    def __init__(self, pipeline, K: np.ndarray):
+    def __init__(self, pipeline, K: np.ndarray, priors: dict | None = None):
         self.pipeline = pipeline
         self.K = np.asarray(K, dtype=float)
+        # {obj_id: X_CO}: approximate poses known beforehand (the peg's nominal mount), a second
+        # start for the edge refinement (hdlr.perception.estimator.PoseEstimatorPipeline.estimate).
+        self.priors = dict(priors or {})
 
     @staticmethod
     def available() -> bool:
@@ -133,14 +136,16 @@ class NetworkEstimator:
         return True
 
     @staticmethod
-    def load_default(K: np.ndarray, depth_refine: bool = True) -> "NetworkEstimator":
+    def load_default(K: np.ndarray, depth_refine: bool = True,
+                     priors: dict | None = None) -> "NetworkEstimator":
         from hdlr.perception.estimator import PoseEstimatorPipeline
 
-        return NetworkEstimator(PoseEstimatorPipeline.load_default(depth_refine=depth_refine), K)
+        return NetworkEstimator(PoseEstimatorPipeline.load_default(depth_refine=depth_refine), K,
+                                priors)
 
     def estimate(self, rgb: np.ndarray, depth: np.ndarray) -> dict:
         out = {}
-        for obj_id, estimate in self.pipeline.estimate(rgb, depth, self.K).items():
+        for obj_id, estimate in self.pipeline.estimate(rgb, depth, self.K, self.priors).items():
             X = getattr(estimate, "X_CO", None)
             reason = getattr(estimate, "reason", "") or ""
             if X is None and not reason:

@@ -77,3 +77,24 @@ def test_metrics_on_known_answers():
     assert abs(e["mssd"] - 3.0) < 1e-6 and e["add"] > 10  # symmetric: only the 3 mm shift counts in MSSD
     assert average_precision([0.9, 0.8, 0.3], [1, 0, 1], 2) == pytest.approx(0.5 + 0.5 * 2 / 3)
     assert average_precision([0.9, 0.8], [1, 1], 4) == pytest.approx(0.5)
+
+
+def test_fine_tuning_from_weights_on_several_datasets(trained, tiny_dataset, tmp_path, capsys):
+    import torch
+
+    second = tmp_path / "ds2"
+    generate_dataset(DatasetConfig(images=2, seed=22, width=320, height=240, images_per_chunk=2,
+                                   approach_probability=1.0), second, workers=1, progress=False)
+    out = tmp_path / "ft"
+    assert main(["train", "detector", "--dataset", str(tiny_dataset), str(second), "--out", str(out),
+                 "--epochs", "1", "--batch-size", "4", "--init", str(trained / "detector.pt")]) == 0
+    log = capsys.readouterr().out
+    assert "initialised from" in log and "5 training / 1 validation images" in log
+    # One cache per dataset folder, and the weights moved from where they started.
+    assert len(list(out.glob("detector_data_*.npz"))) == 2
+    start = torch.load(trained / "detector.pt", weights_only=False)["state_dict"]
+    tuned = torch.load(out / "detector.pt", weights_only=False)["state_dict"]
+    assert any(not torch.equal(start[k], tuned[k]) for k in start if start[k].is_floating_point())
+    assert main(["train", "detector", "--dataset", str(tiny_dataset), "--out", str(out), "--resume",
+                 "--init", str(trained / "detector.pt")]) == 2
+    assert "exclude each other" in capsys.readouterr().err

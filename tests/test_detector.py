@@ -42,6 +42,22 @@ def test_boxes_are_clipped_to_the_image_when_its_size_is_given():
     assert np.allclose(clipped[2], [0, 100, 260, 222], atol=0.5), clipped[2]
 
 
+def test_top_k_returns_the_local_maxima_best_first():
+    config = DetectorConfig()
+    scale = 0.25
+    out_hw = (192 // CenterNetDetector.stride, 320 // CenterNetDetector.stride)
+    a = detection_targets({2: [100.0, 80.0, 300.0, 222.0]}, config, scale, out_hw)
+    b = detection_targets({2: [800.0, 300.0, 200.0, 150.0]}, config, scale, out_hw)
+    heatmap = np.maximum(a[0], 0.6 * b[0])  # a weaker second slab-like peak
+    offset, size = a[1] + b[1], a[2] + b[2]
+    outputs = _as_outputs(heatmap, offset, size)
+    slabs = [d for d in decode_detections(*outputs, config, scale, top_k=3) if d.obj_id == 2]
+    assert len(slabs) >= 2 and slabs[0].score > slabs[1].score
+    assert np.allclose(slabs[0].box_xywh, [100, 80, 300, 222], atol=0.5)
+    assert np.allclose(slabs[1].box_xywh, [800, 300, 200, 150], atol=0.5)
+    assert len([d for d in decode_detections(*outputs, config, scale) if d.obj_id == 2]) == 1
+
+
 def test_absent_object_has_an_empty_heatmap():
     heatmap, _, _, reg_mask = detection_targets({2: [10, 10, 50, 50]}, DetectorConfig(), 0.5, (30, 40))
     assert heatmap[0].max() == 0 and reg_mask[0].sum() == 0

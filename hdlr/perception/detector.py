@@ -100,8 +100,9 @@ def prepare_image(rgb: np.ndarray, K: np.ndarray, focal_px: float):
 
 
 def decode_detections(heatmap_logits, offset, log_size, config: DetectorConfig, scale: float,
-                      image_size: tuple[int, int] | None = None) -> list[Detection]:
-    """The highest peak per class of one image's outputs (batch of 1) -> Detections in original pixels.
+                      image_size: tuple[int, int] | None = None, top_k: int = 1) -> list[Detection]:
+    """The highest peak per class of one image's outputs (batch of 1) -> Detections in original pixels;
+    with `top_k` > 1 up to that many local maxima (3x3) per class, best first, for the caller to verify.
 
     `scale` is input pixels per original pixel (from `prepare_image`). With `image_size` (width,
     height) the boxes are clipped to the image, as the visible boxes they are trained on are: an
@@ -110,26 +111,38 @@ def decode_detections(heatmap_logits, offset, log_size, config: DetectorConfig, 
     stride = CenterNetDetector.stride
     prob = torch.sigmoid(heatmap_logits[0])
     k, h, w = prob.shape
+    if top_k > 1:
+        peaks = prob * (torch.nn.functional.max_pool2d(prob[None], 3, 1, 1)[0] == prob)
     detections = []
     for c, obj_id in enumerate(config.obj_ids):
-        index = int(torch.argmax(prob[c]))
-        i, j = divmod(index, w)
-        score = float(prob[c, i, j])
-        # Input pixel centre x' = scale * (x + 0.5) - 0.5 (pixel edges scale, centres do not).
-        # Heatmap cell (i, j) covers input pixels [stride*j, stride*(j+1)); centre at stride*j + (stride-1)/2.
-        cx = stride * (j + float(offset[0, 0, i, j])) + (stride - 1) / 2
-        cy = stride * (i + float(offset[0, 1, i, j])) + (stride - 1) / 2
-        bw = float(torch.exp(log_size[0, 2 * c, i, j].clamp(-6, 6))) * config.size_scale
-        bh = float(torch.exp(log_size[0, 2 * c + 1, i, j].clamp(-6, 6))) * config.size_scale
-        w_orig, h_orig = bw / scale, bh / scale
-        x0 = (cx + 0.5) / scale - 0.5 - (w_orig - 1) / 2
-        y0 = (cy + 0.5) / scale - 0.5 - (h_orig - 1) / 2
-        if image_size is not None:
-            x1, y1 = min(x0 + w_orig, image_size[0]), min(y0 + h_orig, image_size[1])
-            x0, y0 = max(x0, 0.0), max(y0, 0.0)
-            w_orig, h_orig = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
-        detections.append(Detection(obj_id, (x0, y0, w_orig, h_orig), score))
+        if top_k > 1:
+            values, indices = torch.topk(peaks[c].flatten(), min(top_k, h * w))
+            indices = [int(i) for v, i in zip(values, indices) if float(v) > 0] or [int(torch.argmax(prob[c]))]
+        else:
+            indices = [int(torch.argmax(prob[c]))]
+        for index in indices:
+            i, j = divmod(index, w)
+            detections.append(_decode_cell(prob, offset, log_size, config, scale, image_size, c, obj_id, i, j))
     return detections
+
+
+def _decode_cell(prob, offset, log_size, config, scale, image_size, c, obj_id, i, j) -> Detection:
+    stride = CenterNetDetector.stride
+    score = float(prob[c, i, j])
+    # Input pixel centre x' = scale * (x + 0.5) - 0.5 (pixel edges scale, centres do not).
+    # Heatmap cell (i, j) covers input pixels [stride*j, stride*(j+1)); centre at stride*j + (stride-1)/2.
+    cx = stride * (j + float(offset[0, 0, i, j])) + (stride - 1) / 2
+    cy = stride * (i + float(offset[0, 1, i, j])) + (stride - 1) / 2
+    bw = float(torch.exp(log_size[0, 2 * c, i, j].clamp(-6, 6))) * config.size_scale
+    bh = float(torch.exp(log_size[0, 2 * c + 1, i, j].clamp(-6, 6))) * config.size_scale
+    w_orig, h_orig = bw / scale, bh / scale
+    x0 = (cx + 0.5) / scale - 0.5 - (w_orig - 1) / 2
+    y0 = (cy + 0.5) / scale - 0.5 - (h_orig - 1) / 2
+    if image_size is not None:
+        x1, y1 = min(x0 + w_orig, image_size[0]), min(y0 + h_orig, image_size[1])
+        x0, y0 = max(x0, 0.0), max(y0, 0.0)
+        w_orig, h_orig = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
+    return Detection(obj_id, (x0, y0, w_orig, h_orig), score)
 
 
 def detection_targets(boxes_xywh: dict[int, list[float]], config: DetectorConfig, scale: float, out_hw):

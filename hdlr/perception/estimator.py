@@ -59,6 +59,12 @@ class PipelineConfig:
     # 0.45 for the peg); the first detector's were 0.19 / 0.70 on data/val720 and it used 0.1. Wrong
     # boxes that pass are left to PnP's inlier ratio and the consistency checks.
     detection_threshold: float = 0.05
+    # The detector forwards its best box per object (as the paper does); when the pose from it is not
+    # confirmed by the image (edge support below `min_verification`, or no pose), up to this many
+    # further peaks of the object's heatmap are tried and the best-scoring verified pose is kept (a
+    # grey, metal-looking box in the scene can outscore a partly hidden slab). 1 turns this off.
+    detection_candidates: int = 3
+    min_verification: float = 0.6
     # Refine the PnP pose on the image's edges (RGB only, model contours; edge_refinement.py). Runs
     # before depth refinement, which then starts from the edge-refined pose. On by default: on
     # data/test720 it takes the RGB-only medians under the issue's floors and does not hurt the depth
@@ -250,8 +256,11 @@ class PoseEstimatorPipeline:
 
         with torch.no_grad():
             tensor, det_scale = prepare_image(rgb, K, self.detector.config.focal_px)
-            detections = {d.obj_id: d for d in decode_detections(*self.detector(tensor), self.detector.config, det_scale,
-                                                                 (rgb.shape[1], rgb.shape[0]))}
+            candidates = {}
+            for d in decode_detections(*self.detector(tensor), self.detector.config, det_scale,
+                                       (rgb.shape[1], rgb.shape[0]), max(1, self.config.detection_candidates)):
+                candidates.setdefault(d.obj_id, []).append(d)  # best first
+            detections = {obj_id: c[0] for obj_id, c in candidates.items()}
         s = self.config.working_focal_px / K[0, 0]
         h, w = rgb.shape[:2]
         size = (max(1, int(round(w * s))), max(1, int(round(h * s))))
@@ -278,9 +287,26 @@ class PoseEstimatorPipeline:
         for obj_id, (crop, mask_prob, code_prob) in maps.items():
             # Edge refinement skips contour samples that another object's mask covers.
             others = [MaskSampler.from_crop(m[1], m[0], s) for i, m in maps.items() if i != obj_id] if self.config.rgb_refine else []
-            results[obj_id] = self._estimate_object(obj_id, detections[obj_id], crop, mask_prob, code_prob, K_w, s, K,
-                                                    depth_mm, rgb, others, (priors or {}).get(obj_id))
+            prior = (priors or {}).get(obj_id)
+            best = self._estimate_object(obj_id, detections[obj_id], crop, mask_prob, code_prob, K_w, s, K,
+                                         depth_mm, rgb, others, prior)
+            for det in candidates[obj_id][1:]:
+                if self._verified(best) or det.score < self.config.detection_threshold:
+                    break
+                x, y, bw, bh = det.box_xywh
+                alt = self._network_maps(obj_id, working, (s * (x + 0.5) - 0.5, s * (y + 0.5) - 0.5, bw * s, bh * s))
+                estimate = self._estimate_object(obj_id, det, *alt, K_w, s, K, depth_mm, rgb, others, prior)
+                if estimate.ok and (not best.ok or estimate.score > best.score):
+                    best = estimate
+            results[obj_id] = best
         return {i: results[i] for i in ids}
+
+    def _verified(self, estimate) -> bool:
+        """The pose is confirmed by the image: its contour is on the image's edges (or, without edge
+        refinement, PnP found it)."""
+        if not estimate.ok:
+            return False
+        return estimate.edge_support >= self.config.min_verification if self.config.rgb_refine else True
 
     def _network_maps(self, obj_id, working, box_w):
         """(crop, mask probabilities (n, n), code bit probabilities (bits, n, n)) of the object's pose network."""

@@ -102,8 +102,11 @@ class SequencerConfig:
     settle_time_s: float = 1.0
     # Accepted estimates that must enter the filter after settling before a look is taken.
     samples_per_look: int = 15
-    # A look that gets no valid estimate of both objects for this long aborts the task (s).
+    # A look during which one object has had no accepted estimate for this long aborts the task (s).
     look_timeout_s: float = 6.0
+    # A look still short of its samples after this long aborts too (s): vision is not lost, but too
+    # many estimates are rejected for the filter to fill (measured: 1 case in 10 needed over 6 s).
+    look_max_s: float = 30.0
     # Orientation: converged under this peg-axis error (deg); at most this many commands; after
     # the last one the task goes on only under the acceptance angle (deg).
     orientation_tolerance_deg: float = 0.25

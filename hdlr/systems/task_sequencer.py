@@ -207,7 +207,7 @@ class TaskSequencer(LeafSystem):
 
     def _look(self, s, t, estimates, X_BT, goal_status):
         c = self._config
-        ready, missing = [], []
+        ready, missing, lost = [], [], []
         before = dict(s.samples_at_look)
         for obj_id, name in ((self._peg, "peg"), (self._slab, "slab")):
             e = estimates.get(obj_id)
@@ -221,9 +221,17 @@ class TaskSequencer(LeafSystem):
             else:
                 why = e.note or e.reason or "collecting estimates"
                 missing.append(f"{name}: {why}")
+                # Seen last: the newest accepted image of this look (none yet: the look's start).
+                seen = max(s.look_start, e.stamp) if e.valid and e.stamp == e.stamp else s.look_start
+                if t - seen > c.look_timeout_s:
+                    lost.append(f"{name}: {why}")
         if missing:
-            if t - s.look_start > c.look_timeout_s:
+            if lost:
                 return self._abort(s, t, f"vision lost for {c.look_timeout_s:g} s: "
+                                         + "; ".join(lost))
+            if t - s.look_start > c.look_max_s:
+                return self._abort(s, t, f"look incomplete after {c.look_max_s:g} s (fewer than "
+                                         f"{c.samples_per_look} accepted samples): "
                                          + "; ".join(missing))
             note = "holding: waiting for vision: " + "; ".join(missing)
             return s if note == s.status.note else self._set(s, note=note)

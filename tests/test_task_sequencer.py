@@ -148,3 +148,23 @@ def test_non_finite_kinematics_aborts():
     world._fix(world.context.get_time())
     status = world.run(2.0)
     assert status.phase == "aborted" and "non-finite X_BT_measured" in status.reason
+
+
+class SlowFillWorld(FakeWorld):
+    """Vision keeps coming (fresh, valid) but the filter fills slowly: most estimates rejected."""
+
+    def _fix(self, t):
+        self.samples = int(round(t * 10)) // 5  # one accepted sample every 0.5 s
+        super()._fix(t)
+
+
+def test_a_slow_look_is_not_lost_vision_but_has_a_limit():
+    config = SequencerConfig(settle_time_s=0.2, samples_per_look=8, look_timeout_s=2.0,
+                             look_max_s=30.0, final_hold_s=0.0)
+    status = SlowFillWorld(config).run(8.0)  # 8 samples take 4 s > look_timeout_s
+    assert status.phase != "aborted", status.reason
+    assert status.count("orientation") >= 1
+    short = SequencerConfig(settle_time_s=0.2, samples_per_look=8, look_timeout_s=2.0,
+                            look_max_s=3.0, final_hold_s=0.0)
+    status = SlowFillWorld(short).run(10.0)
+    assert status.phase == "aborted" and "look incomplete after 3 s" in status.reason

@@ -55,7 +55,9 @@ def rendered():
     Only the six low boxes of the odometry scene: the fewer static surfaces, the more the peg
     weighs in the unmasked odometry (with all ten boxes it is 0.5 mm off instead of 3.4 mm)."""
     scenario = load_scenario(data="random_seed: 3")
-    scene = OdometrySceneConfig(boxes=OdometrySceneConfig().boxes[:6])
+    # The full-colour posters these figures were measured with; with the default two-colour ones the
+    # tool disturbs the odometry less (measured: 0.19 mm unmasked against 0.014 mm masked).
+    scene = OdometrySceneConfig(boxes=OdometrySceneConfig().boxes[:6], palette="full")
     diagram, station = make_calibration_diagram(
         scenario, CalibrationDiagramConfig(odometry_scene=scene))
     context = diagram.CreateDefaultContext()

@@ -65,6 +65,11 @@ class PipelineConfig:
     # grey, metal-looking box in the scene can outscore a partly hidden slab). 1 turns this off.
     detection_candidates: int = 3
     min_verification: float = 0.6
+    # With a prior pose, refined poses farther from it than this are dropped (mm; degrees between the
+    # z axes, the peg's symmetry axis): the prior's own uncertainty (the pipeline's peg mount check
+    # rejects such estimates anyway, so the gate only decides between the starts).
+    prior_gate_mm: float = 30.0
+    prior_gate_deg: float = 8.0
     # Refine the PnP pose on the image's edges (RGB only, model contours; edge_refinement.py). Runs
     # before depth refinement, which then starts from the edge-refined pose. On by default: on
     # data/test720 it takes the RGB-only medians under the issue's floors and does not hurt the depth
@@ -301,6 +306,12 @@ class PoseEstimatorPipeline:
             results[obj_id] = best
         return {i: results[i] for i in ids}
 
+    def _within_gate(self, edge, prior) -> bool:
+        """The refined pose lies within the prior's gate (translation, angle between z axes)."""
+        dt = np.linalg.norm(np.asarray(edge.t_CM_mm) - 1000.0 * prior.translation())
+        cos = float(np.clip(np.asarray(edge.R_CM)[:, 2] @ prior.rotation().matrix()[:, 2], -1.0, 1.0))
+        return dt <= self.config.prior_gate_mm and np.degrees(np.arccos(cos)) <= self.config.prior_gate_deg
+
     def _verified(self, estimate) -> bool:
         """The pose is confirmed by the image: its contour is on the image's edges (or, without edge
         refinement, PnP found it)."""
@@ -350,6 +361,8 @@ class PoseEstimatorPipeline:
                 # Contour samples confirmed on image edges: a far-off pose with a tiny, partly
                 # matching contour must not beat the object's whole outline.
                 confirmed = edge.support_after * edge.matches
+                if edge.applied and prior is not None and not self._within_gate(edge, prior):
+                    continue
                 if edge.applied and confirmed > best_support:
                     best, best_support = (is_prior, edge), confirmed
             if best is None and pnp.R_CM is None:

@@ -83,7 +83,7 @@ START_SPREAD_DEG = [5.0, 2.0, 2.0, 3.0, 3.0, 5.0]
 
 def simulated_scenario(seed: int, segment_durations: list[float]):
     """The default scenario with this seed's start configuration, mount offset and noise."""
-    from hdlr.diagrams.scenario import load_scenario
+    from hdlr.scenario import load_scenario
 
     scenario = load_scenario()
     rng = np.random.default_rng([seed, 5])

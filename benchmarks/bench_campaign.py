@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from hdlr.commands.campaign import campaign_table, make_cases, run_campaign
-from hdlr.diagrams.pipeline import load_case
+from hdlr.scenario import load_scenario
 
 FLOORS = {"T3 X [mm]": 1.5, "T3 Y [mm]": 1.5, "T3 Z [mm]": 5.0, "true lat [mm]": 2.0,
           "T1 X [deg]": 1.0, "T1 Y [deg]": 1.0}
@@ -24,11 +24,11 @@ def main():
     parser.add_argument("--estimator", default=None)
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "campaign.json"))
     args = parser.parse_args()
-    base, config = load_case(None)
+    base = load_scenario()
     if args.estimator:
-        config.perception.estimator = args.estimator
+        base.perception.estimator = args.estimator
     start = time.perf_counter()
-    rows = run_campaign(make_cases(base, config, args.cases, args.seed), config, args.workers)
+    rows = run_campaign(make_cases(base, args.cases, args.seed), args.workers)
     wall = time.perf_counter() - start
     table, mean = campaign_table(rows)
     successes = sum(bool(r.get("success")) for r in rows)

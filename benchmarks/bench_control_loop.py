@@ -21,7 +21,7 @@ from pydrake.systems.analysis import Simulator
 
 from hdlr.diagrams.crane_control import make_control_diagram
 from hdlr.diagrams.crane_station import set_crane_configuration
-from hdlr.diagrams.scenario import load_scenario
+from hdlr.scenario import load_scenario
 
 
 def run_once(scenario, sim_time):

@@ -27,7 +27,7 @@ import numpy as np
 import hdlr.perception.detector as detector_module
 import hdlr.perception.estimator as estimator_module
 from hdlr.perception import bop
-from hdlr.perception.estimator import OBJECT_NAMES, PipelineConfig, PoseEstimatorPipeline
+from hdlr.perception.estimator import OBJECT_NAMES, EstimatorConfig, PoseEstimatorPipeline
 
 STAGES = ["detector", "pose_net_peg", "pose_net_slab", "pnp_peg", "pnp_slab", "edges_peg", "edges_slab",
           "depth_peg", "depth_slab"]
@@ -98,7 +98,7 @@ def modes(methods) -> list:
 def measure(samples, threads: int, repeats: int, methods, timer: StageTimer) -> list:
     pipelines = {}
     for name, rgb_refine, depth_refine, method in modes(methods):
-        config = PipelineConfig(rgb_refine=rgb_refine, depth_refine=depth_refine, threads=threads)
+        config = EstimatorConfig(rgb_refine=rgb_refine, depth_refine=depth_refine, threads=threads)
         if method is not None:
             config.depth.method = method
         pipelines[name] = PoseEstimatorPipeline.load_default(config=config)

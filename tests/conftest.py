@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from hdlr.diagrams.scenario import load_scenario
+from hdlr.scenario import load_scenario
 from hdlr.kinematics import hiab033_kinematics
 
 

@@ -5,8 +5,7 @@ import pytest
 
 from hdlr.cli import main
 from hdlr.commands.calibrate import plot_calibration, run_calibration
-from hdlr.diagrams.calibration_diagram import CalibrationDiagramConfig
-from hdlr.diagrams.scenario import load_scenario
+from hdlr.scenario import load_scenario
 
 # Small settings: a 320x240 odometry stream at 15 Hz and a 3 cm + 10 cm path at the
 # trajectory's speed limits (about 4 s simulated).
@@ -14,13 +13,13 @@ SMALL = """
 odometry_camera: {width: 320, height: 240, fx: 192.0, fy: 192.0, cx: 159.5, cy: 119.5}
 calibration:
   path: {segment_lengths: [%s, %s], segment_durations: [0.5, 0.5]}
+  odometry_rate_hz: 15.0
 """
-SMALL_CONFIG = CalibrationDiagramConfig(odometry_rate_hz=15.0)
 
 
 @pytest.fixture(scope="module")
 def small_run():
-    return run_calibration(load_scenario(data=SMALL % (0.03, 0.1)), SMALL_CONFIG)
+    return run_calibration(load_scenario(data=SMALL % (0.03, 0.1)))
 
 
 def test_calibrates_in_simulation(small_run, tmp_path):
@@ -44,7 +43,7 @@ def test_calibrates_in_simulation(small_run, tmp_path):
 
 
 def test_too_short_a_path_publishes_nothing():
-    summary, run = run_calibration(load_scenario(data=SMALL % (0.003, 0.004)), SMALL_CONFIG)
+    summary, run = run_calibration(load_scenario(data=SMALL % (0.003, 0.004)))
     assert not summary["calibrated"]
     assert run.outcome.result is None
     assert "degenerate calibration path" in summary["failure_reason"]
@@ -67,12 +66,10 @@ def test_plugs_into_the_pipeline():
 
 
 def test_failed_odometry_publishes_nothing():
-    from hdlr.perception.odometry import VisualOdometryConfig
 
     # Nothing beyond 0.15 m counts as depth: every odometry frame fails.
-    config = CalibrationDiagramConfig(odometry_rate_hz=15.0,
-                                      odometry=VisualOdometryConfig(max_depth=0.15))
-    summary, run = run_calibration(load_scenario(data=SMALL % (0.03, 0.1)), config)
+    scenario = load_scenario(data=[SMALL % (0.03, 0.1), "calibration: {odometry: {max_depth: 0.15}}"])
+    summary, run = run_calibration(scenario)
     assert not summary["calibrated"] and run.outcome.result is None
     assert summary["vo_failures"] == summary["vo_frames"] > 0
     assert "visual odometry failed" in summary["failure_reason"]

@@ -6,9 +6,9 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 
 from hdlr.calibration.path import (
-    CalibrationPathConfig, calibration_path_waypoints, quintic_time_scaling)
-from hdlr.systems.calibration_path_sequencer import (
-    CalibrationPathSequencer, CalibrationSequencerConfig)
+    CalibrationPathConfig, CalibrationSequencerConfig, calibration_path_waypoints,
+    quintic_time_scaling)
+from hdlr.systems.calibration_path_sequencer import CalibrationPathSequencer
 from hdlr.systems.quintic_trajectory import GoalStatus
 
 X_BT = RigidTransform(RollPitchYaw(-1.78, 0.1, -1.57), [4.5, 0.1, 1.6])

@@ -7,10 +7,10 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
-from hdlr.diagrams.camera import (
-    CameraConfig, add_rgbd_sensor, apply_depth_noise, camera_config_for_size, odometry_camera, pose_estimation_camera,
-)
-from hdlr.diagrams.scene import SceneConfig, add_renderer
+from hdlr.diagrams.camera import add_rgbd_sensor, apply_depth_noise
+from hdlr.diagrams.scene import add_renderer
+from hdlr.scenario.vision import (
+    CameraConfig, SceneConfig, camera_config_for_size, odometry_camera, pose_estimation_camera)
 
 
 def test_streams_have_the_documented_fields_of_view():

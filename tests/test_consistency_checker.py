@@ -2,7 +2,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 
-from hdlr.diagrams.pipeline_config import ConsistencyConfig
+from hdlr.scenario.task import ConsistencyConfig
 from hdlr.systems.consistency_checker import ConsistencyChecker
 from hdlr.systems.pose_estimator import EstimateSet, ObjectEstimate
 

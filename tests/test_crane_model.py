@@ -1,7 +1,7 @@
 import numpy as np
 
 from hdlr.diagrams.crane_analysis import analyze_crane
-from hdlr.diagrams.scenario import Scenario
+from hdlr.scenario import Scenario
 
 
 def test_full_reach_droop_and_first_bending_mode():

@@ -168,7 +168,7 @@ def test_ray_tasks_give_the_same_dataset(tmp_path):
 def test_approach_views_put_the_slab_right_behind_the_peg_tip():
     """Approach views (as while aligning positions): the peg tip stands off a hole along the
     slab normal, the slab upright in the room; free views keep the slab beyond the peg."""
-    from hdlr.diagrams.camera import camera_config_for_size
+    from hdlr.scenario.vision import camera_config_for_size
     from hdlr.models.objects import PEG_OBJ_ID, SLAB_OBJ_ID, hole_frames
     from hdlr.perception.dataset import sample_poses
 

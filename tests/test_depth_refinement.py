@@ -6,7 +6,7 @@ import numpy as np
 from hdlr.models.objects import BOP_MODELS_DIR
 from hdlr.perception.bop import load_ply
 from hdlr.perception.depth_refinement import DepthRefinementConfig, model_tree, refine_pose_with_depth
-from hdlr.perception.estimator import PipelineConfig, PoseEstimatorPipeline, depth_primitives
+from hdlr.perception.estimator import EstimatorConfig, PoseEstimatorPipeline, depth_primitives
 from hdlr.perception.surface_codes import ModelRaycaster
 
 K = np.array([[640.0, 0, 639.5], [0, 640.0, 359.5], [0, 0, 1]])
@@ -33,7 +33,7 @@ def test_icp_recovers_the_peg_and_the_cached_tree_changes_nothing():
     depth, pixels, caster = _peg_depth(R, t)
     dR, _ = cv2.Rodrigues(np.radians(1.0) * np.array([0.6, 0.7, 0.4]))
     R0, t0 = dR @ R, t + np.array([1.0, -1.0, 3.0])
-    points, normals, tree = PoseEstimatorPipeline(None, {}, {}, PipelineConfig())._icp_target(1)
+    points, normals, tree = PoseEstimatorPipeline(None, {}, {}, EstimatorConfig())._icp_target(1)
     config = DepthRefinementConfig(method="icp")
     primitive = depth_primitives()[1]
     cached = refine_pose_with_depth(R0, t0, depth, pixels, K, caster, config, points, normals, primitive=primitive,

@@ -144,7 +144,7 @@ def _pipeline_inputs(obj_id, R, t, bits):
 def test_estimator_flag_switches_edge_refinement():
     from types import SimpleNamespace
 
-    from hdlr.perception.estimator import PipelineConfig, PoseEstimatorPipeline
+    from hdlr.perception.estimator import EstimatorConfig, PoseEstimatorPipeline
 
     obj_id = 2
     R, _ = cv2.Rodrigues(POSES[obj_id][0])
@@ -156,7 +156,7 @@ def test_estimator_flag_switches_edge_refinement():
     det = SimpleNamespace(box_xywh=box, score=0.9)
     errors = {}
     for flag in (False, True):
-        pipeline = PoseEstimatorPipeline(None, {}, {obj_id: shifted}, PipelineConfig(rgb_refine=flag))
+        pipeline = PoseEstimatorPipeline(None, {}, {obj_id: shifted}, EstimatorConfig(rgb_refine=flag))
         estimate = pipeline._estimate_object(obj_id, det, crop, mask_prob, code_prob, K, 1.0, K, None, image, [])
         assert estimate.ok and estimate.edge_refined == flag
         assert estimate.source == ("zebrapose-cpu+edges" if flag else "zebrapose-cpu")
@@ -176,7 +176,7 @@ def test_prior_pose_rescues_a_failed_pnp_and_is_never_taken_unconfirmed():
 
     from pydrake.math import RigidTransform, RotationMatrix
 
-    from hdlr.perception.estimator import PipelineConfig, PoseEstimatorPipeline
+    from hdlr.perception.estimator import EstimatorConfig, PoseEstimatorPipeline
 
     obj_id = 1
     R, _ = cv2.Rodrigues(POSES[obj_id][0])
@@ -187,7 +187,7 @@ def test_prior_pose_rescues_a_failed_pnp_and_is_never_taken_unconfirmed():
     R_prior, t_prior = _perturbed(R, t, 1.5, [3.0, -2.0, 4.0])  # a mount offset of a few mm, deg
     prior = RigidTransform(RotationMatrix(R_prior), t_prior / 1000.0)
     det = SimpleNamespace(box_xywh=box, score=0.5)
-    pipeline = PoseEstimatorPipeline(None, {}, {obj_id: centroids}, PipelineConfig())
+    pipeline = PoseEstimatorPipeline(None, {}, {obj_id: centroids}, EstimatorConfig())
     plain = pipeline._estimate_object(obj_id, det, crop, mask_prob, garbage, K, 1.0, K, None, image, [])
     helped = pipeline._estimate_object(obj_id, det, crop, mask_prob, garbage, K, 1.0, K, None, image, [],
                                        prior)

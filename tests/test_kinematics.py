@@ -15,7 +15,7 @@ from hdlr.kinematics import GoalRejected, check_goal, rotation_error
 @pytest.fixture(scope="module")
 def rigid_plant():
     """The crane model with its compliance joints welded."""
-    from hdlr.diagrams.scenario import Scenario
+    from hdlr.scenario import Scenario
 
     scenario = Scenario()
     scenario.crane.flexible = False

@@ -4,7 +4,7 @@ import pytest
 
 from hdlr.cli import main
 from hdlr.commands.move import run_move
-from hdlr.diagrams.scenario import load_scenario
+from hdlr.scenario import load_scenario
 from hdlr.kinematics import GoalRejected
 
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from hdlr.diagrams.camera import pose_estimation_camera
+from hdlr.scenario.vision import pose_estimation_camera
 from hdlr.perception.dataset import DatasetConfig, generate_dataset
-from hdlr.perception.estimator import WEIGHTS_DIR, PipelineConfig, PoseEstimatorPipeline, WeightsError
+from hdlr.perception.estimator import WEIGHTS_DIR, EstimatorConfig, PoseEstimatorPipeline, WeightsError
 from hdlr.perception.evaluation import evaluate_pipeline
 
 torch.set_num_threads(1)
@@ -21,7 +21,7 @@ FRESH_SEED = 424242  # training used seed 0, the reported evaluation seed 1000
 
 @pytest.fixture(scope="module")
 def pipeline():
-    return PoseEstimatorPipeline.load_default(config=PipelineConfig(threads=1))
+    return PoseEstimatorPipeline.load_default(config=EstimatorConfig(threads=1))
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +46,7 @@ def test_loose_floors_on_fresh_renders(pipeline, fresh_set):
 
 
 def test_depth_refinement_fixes_the_range(fresh_set):
-    refined = PoseEstimatorPipeline.load_default(depth_refine=True, config=PipelineConfig(threads=1))
+    refined = PoseEstimatorPipeline.load_default(depth_refine=True, config=EstimatorConfig(threads=1))
     result = evaluate_pipeline(refined, fresh_set)
     # Measured on 100 test images: every median under 0.2 mm and 0.05 deg.
     for name, m in result.metrics.items():

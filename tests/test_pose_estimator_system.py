@@ -3,7 +3,7 @@ import pytest
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
-from hdlr.diagrams.pipeline_config import OracleNoiseConfig
+from hdlr.scenario.task import OracleNoiseConfig
 from hdlr.systems.pose_estimator import OracleEstimator, OracleTruth, PoseEstimator
 
 K = np.array([[640.0, 0, 639.5], [0, 640.0, 359.5], [0, 0, 1]])

@@ -12,7 +12,7 @@ import pytest
 
 from hdlr.commands.campaign import campaign_table, make_cases
 from hdlr.commands.run import run_case
-from hdlr.diagrams.pipeline import load_case
+from hdlr.scenario import load_scenario
 
 SMALL = """
 perception:
@@ -28,8 +28,7 @@ sequencer:
 
 @pytest.fixture(scope="module")
 def case():
-    scenario, config = load_case(data=SMALL)
-    summary, logs, _ = run_case(scenario, config, montage=False)
+    summary, logs, _ = run_case(load_scenario(data=SMALL), montage=False)
     return summary, logs
 
 
@@ -62,13 +61,13 @@ def test_plots_and_report(case, tmp_path):
 
 
 def test_campaign_cases_vary_and_repeat():
-    base, config = load_case(data=SMALL)
-    a = make_cases(base, config, 3, seed=5)
-    b = make_cases(base, config, 3, seed=5)
+    base = load_scenario(data=SMALL)
+    a = make_cases(base, 3, seed=5)
+    b = make_cases(base, 3, seed=5)
     assert [c.scene.objects.p_WO2 for c in a] == [c.scene.objects.p_WO2 for c in b]
     assert len({tuple(c.scene.objects.p_WO2) for c in a}) == 3
     x, y, z = np.array([c.scene.objects.p_WO2 for c in a]).T
-    assert np.all((config.case.slab_x_range[0] <= x) & (x <= config.case.slab_x_range[1]))
+    assert np.all((base.case.slab_x_range[0] <= x) & (x <= base.case.slab_x_range[1]))
 
 
 def test_campaign_table_format():
@@ -86,11 +85,10 @@ def test_campaign_table_format():
 def test_oracle_odometry_is_labelled_and_unknown_odometry_refused():
     from hdlr.diagrams.pipeline import make_pipeline
 
-    scenario, config = load_case(
-        data=SMALL.replace("estimator: oracle", "estimator: oracle\n  odometry: oracle"))
-    diagram, pipeline = make_pipeline(scenario, config)
+    scenario = load_scenario(data=[SMALL, "perception: {odometry: oracle}"])
+    diagram, pipeline = make_pipeline(scenario)
     assert pipeline.calibrator.get_name() == "oracle_odometry_calibrator"
     assert not diagram.HasSubsystemNamed("visual_odometry")
-    config.perception.odometry = "magic"
+    scenario.perception.odometry = "magic"
     with pytest.raises(ValueError, match="visual or oracle"):
-        make_pipeline(scenario, config)
+        make_pipeline(scenario)

@@ -1,6 +1,6 @@
 import pytest
 
-from hdlr.diagrams.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
+from hdlr.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 
 
 def test_default_yaml_loads():

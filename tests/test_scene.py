@@ -6,8 +6,9 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
 
-from hdlr.diagrams.camera import add_rgbd_sensor, camera_config_for_size
-from hdlr.diagrams.scene import ObjectsConfig, SceneConfig, add_scene, nominal_peg_mount, sample_peg_mount
+from hdlr.diagrams.camera import add_rgbd_sensor
+from hdlr.diagrams.scene import add_scene, nominal_peg_mount, sample_peg_mount
+from hdlr.scenario.vision import ObjectsConfig, SceneConfig, camera_config_for_size
 from hdlr.perception.dataset import DatasetConfig, X_FC
 
 

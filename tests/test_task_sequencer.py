@@ -7,7 +7,7 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 
-from hdlr.diagrams.pipeline_config import SequencerConfig
+from hdlr.scenario.task import SequencerConfig
 from hdlr.systems.pose_estimator import EstimateSet, ObjectEstimate
 from hdlr.systems.quintic_trajectory import GoalStatus
 from hdlr.systems.task_sequencer import TaskSequencer

@@ -2,10 +2,9 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from hdlr.diagrams.calibration_diagram import (
-    CalibrationDiagramConfig, OdometrySceneConfig, make_calibration_diagram)
+from hdlr.diagrams.calibration_diagram import make_calibration_diagram
 from hdlr.diagrams.crane_station import set_crane_configuration
-from hdlr.diagrams.scenario import load_scenario
+from hdlr.scenario import load_scenario
 from hdlr.models.objects import PEG_OBJ_ID
 from hdlr.perception.odometry import RgbdOdometryAccumulator
 from hdlr.perception.tool_mask import (
@@ -57,9 +56,9 @@ def rendered():
     scenario = load_scenario(data="random_seed: 3")
     # The full-colour posters these figures were measured with; with the default two-colour ones the
     # tool disturbs the odometry less (measured: 0.19 mm unmasked against 0.014 mm masked).
-    scene = OdometrySceneConfig(boxes=OdometrySceneConfig().boxes[:6], palette="full")
-    diagram, station = make_calibration_diagram(
-        scenario, CalibrationDiagramConfig(odometry_scene=scene))
+    textures = scenario.scene.odometry_textures
+    textures.boxes, textures.palette = textures.boxes[:6], "full"
+    diagram, station = make_calibration_diagram(scenario)
     context = diagram.CreateDefaultContext()
     crane = station.vision.control.station
     camera = station.vision.odometry_camera

@@ -6,7 +6,7 @@ from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from hdlr import vision_control as vc
-from hdlr.diagrams.pipeline_config import ConsistencyConfig
+from hdlr.scenario.task import ConsistencyConfig
 
 
 def _R(rpy_deg):

@@ -6,7 +6,7 @@ from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
 from hdlr.diagrams.calibration_diagram import make_calibration_diagram
 from hdlr.diagrams.crane_station import set_crane_configuration
-from hdlr.diagrams.scenario import load_scenario
+from hdlr.scenario import load_scenario
 from hdlr.systems.visual_odometry import VisualOdometry
 
 PERIOD = 1.0 / 30.0

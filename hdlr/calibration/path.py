@@ -19,8 +19,30 @@ class CalibrationPathConfig:
     # (paper: γ1 = 0, γ2 = π/2).
     segment_angles: list[float] = dataclasses.field(
         default_factory=lambda: [0.0, math.pi / 2])
-    # Duration of each quintic point-to-point segment [s]; 10 s + 20 s ≈ a 30 s path at ≤ 2 cm/s.
-    segment_durations: list[float] = dataclasses.field(default_factory=lambda: [10.0, 20.0])
+    # Duration of each quintic point-to-point segment [s]. The paper gives none; 2 s + 4 s keeps
+    # the peak speed under 0.1 m/s and measured as accurate as 10 s + 20 s with a third of the
+    # rendered frames (docs/calibration.md).
+    segment_durations: list[float] = dataclasses.field(default_factory=lambda: [2.0, 4.0])
+
+
+@dataclasses.dataclass
+class CalibrationSequencerConfig:
+    """When the path starts and how long it rests around its motions."""
+
+    # Simulation time [s] at which the path starts from the current TCP pose.
+    start_time_s: float = 0.2
+    # Recording (and VO) runs this long [s] at rest before the first waypoint is sent, so that
+    # C0 is a frame at rest.
+    lead_time_s: float = 0.2
+    # Rest [s] after each arrival before the next waypoint (and after the last, before the
+    # recording stops), letting the boom's oscillation decay.
+    settle_time_s: float = 0.3
+    # Each segment is executed in its `segment_durations` by streaming goals along its quintic
+    # profile at this period [s]: the trajectory generator's own speed limits would drive it
+    # several times faster, and the dynamic boom deflection of a fast path costs the matching
+    # accuracy. 0 sends only the waypoints (each segment then moves at the trajectory's limits
+    # and the duration is only the least time spent on it).
+    reference_period_s: float = 0.1
 
 
 def _check_config(config: CalibrationPathConfig) -> None:

@@ -16,9 +16,10 @@ from pydrake.systems.analysis import Simulator
 
 from hdlr.calibration.matching import METHODS, kinematic_camera_pose, rotation_error_deg
 from hdlr.calibration.result import CalibrationResult
-from hdlr.diagrams.calibration_diagram import CalibrationDiagramConfig, make_calibration_diagram
+from hdlr.diagrams.calibration_diagram import make_calibration_diagram
 from hdlr.diagrams.crane_station import set_crane_configuration
-from hdlr.diagrams.scenario import Scenario, load_scenario
+from hdlr.commands.scenario_args import add_scenario_arguments, scenario_from_args
+from hdlr.scenario import Scenario
 from hdlr.systems.motion_calibrator import MotionCalibration, calibrate_recording
 from hdlr.systems.visual_odometry import VisualOdometryStatus
 
@@ -69,21 +70,19 @@ def _advance(simulator, station, context, end_time: float, progress: bool) -> No
         bar.close()
 
 
-def path_time_budget(scenario: Scenario, config: CalibrationDiagramConfig) -> float:
+def path_time_budget(scenario: Scenario) -> float:
     """A generous end time [s] of the simulation: the slots, or the motion at the limits."""
     path = scenario.calibration.path
     limits = scenario.trajectory
     motion = sum(max(duration, 2.0 * math.sqrt(6.0 * length / limits.max_linear_acceleration),
                      2.0 * length / limits.max_linear_velocity, limits.min_duration_s)
                  for length, duration in zip(path.segment_lengths, path.segment_durations))
-    sequencer = config.sequencer
+    sequencer = scenario.calibration.execution
     return (sequencer.start_time_s + sequencer.lead_time_s + motion
             + (len(path.segment_lengths) + 1) * (sequencer.settle_time_s + 2.0) + 2.0)
 
 
-def run_calibration(scenario: Scenario,
-                    config: CalibrationDiagramConfig = CalibrationDiagramConfig(),
-                    method: str | None = None, progress: bool = False,
+def run_calibration(scenario: Scenario, method: str | None = None, progress: bool = False,
                     use_tool_mask: bool = True) -> tuple[dict, CalibrationRun]:
     """Simulates the calibration path; returns (summary dict, CalibrationRun).
 
@@ -94,7 +93,7 @@ def run_calibration(scenario: Scenario,
             raise ValueError(f"unknown calibration method {method!r}; choose from {sorted(METHODS)}")
         scenario = dataclasses.replace(
             scenario, calibration=dataclasses.replace(scenario.calibration, method=method))
-    diagram, station = make_calibration_diagram(scenario, config, use_tool_mask=use_tool_mask)
+    diagram, station = make_calibration_diagram(scenario, use_tool_mask=use_tool_mask)
     context = diagram.CreateDefaultContext()
     diagram.SetRandomContext(context, RandomGenerator(scenario.random_seed))
     crane = station.vision.control.station
@@ -105,7 +104,7 @@ def run_calibration(scenario: Scenario,
     simulator = Simulator(diagram, context)
     simulator.Initialize()
     wall_start = time.perf_counter()
-    _advance(simulator, station, context, path_time_budget(scenario, config), progress)
+    _advance(simulator, station, context, path_time_budget(scenario), progress)
     wall = time.perf_counter() - wall_start
 
     path_status = station.sequencer.status_output.Eval(
@@ -128,7 +127,7 @@ def run_calibration(scenario: Scenario,
             else:
                 result, reason = calibrate_recording(
                     outcome.vo, outcome.tcp, vo_status, scenario.calibration,
-                    config.max_vo_failure_fraction, name)
+                    scenario.calibration.max_vo_failure_fraction, name)
             run.results[name], run.failures[name] = result, reason
     elif path_status.phase == "failed":
         run.failures[system_method] = path_status.failure_reason
@@ -280,7 +279,7 @@ def _print_table(summary: dict) -> None:
 
 
 def calibrate_command(args) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = scenario_from_args(args)
     if args.segment_durations is not None:
         path = dataclasses.replace(scenario.calibration.path,
                                    segment_durations=list(args.segment_durations))
@@ -303,7 +302,7 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "calibrate", help="simulate the motion-based camera-to-robot calibration path")
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--scenario", default=None, help="scenario YAML (default: default.yaml)")
+    add_scenario_arguments(parser)
     parser.add_argument("--method", default=None, choices=sorted(METHODS),
                         help="matching method of the calibrator (default: the scenario's)")
     parser.add_argument("--segment-durations", type=float, nargs="+", default=None,

@@ -12,9 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hdlr.diagrams.pipeline import load_case_from_args
-from hdlr.diagrams.pipeline_config import PipelineConfig
-from hdlr.diagrams.scenario import Scenario
+from hdlr.commands.scenario_args import add_scenario_arguments, scenario_from_args
+from hdlr.scenario import Scenario
 
 
 def _initial_view_ok(scenario: Scenario, margin_px: float) -> bool:
@@ -35,11 +34,11 @@ def _initial_view_ok(scenario: Scenario, margin_px: float) -> bool:
     return margin_px <= u <= c.width - margin_px and margin_px <= v <= c.height - margin_px
 
 
-def make_cases(base: Scenario, config: PipelineConfig, n: int, seed: int) -> list[Scenario]:
+def make_cases(base: Scenario, n: int, seed: int) -> list[Scenario]:
     """N scenarios: the slab placed uniformly within the case ranges (upright, turned about
     world z) and the initial joints perturbed, redrawn until the slab is in the first view."""
     rng = np.random.default_rng(seed)
-    c = config.case
+    c = base.case
     cases = []
     for i in range(n):
         for _ in range(100):
@@ -63,12 +62,12 @@ def make_cases(base: Scenario, config: PipelineConfig, n: int, seed: int) -> lis
 
 def run_one(args) -> dict:
     """One case in a worker (process or Ray task): its summary, or its error."""
-    index, scenario, config = args
+    index, scenario = args
     from hdlr.commands.run import run_case
 
     start = time.perf_counter()
     try:
-        summary, _, _ = run_case(scenario, config, meshcat=None, progress=False, montage=False)
+        summary, _, _ = run_case(scenario, meshcat=None, progress=False, montage=False)
     except Exception as error:  # one broken case must not sink the campaign
         summary = {"success": False, "phase": "error", "reason": f"{type(error).__name__}: "
                    f"{error}"}
@@ -77,9 +76,9 @@ def run_one(args) -> dict:
     return summary
 
 
-def run_campaign(cases: list[Scenario], config: PipelineConfig, workers: int = 1,
+def run_campaign(cases: list[Scenario], workers: int = 1,
                  ray_address: str | None = None, progress: bool = False) -> list[dict]:
-    jobs = [(i, s, config) for i, s in enumerate(cases)]
+    jobs = list(enumerate(cases))
     if ray_address:
         import ray
 
@@ -163,16 +162,16 @@ def campaign_table(rows: list[dict]) -> tuple[str, dict]:
 
 
 def campaign_command(args) -> int:
-    base, config = load_case_from_args(args)
+    base = scenario_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cases = make_cases(base, config, args.cases, args.seed)
+    cases = make_cases(base, args.cases, args.seed)
     start = time.perf_counter()
-    rows = run_campaign(cases, config, args.workers, args.ray_address, progress=not args.quiet)
+    rows = run_campaign(cases, args.workers, args.ray_address, progress=not args.quiet)
     wall = time.perf_counter() - start
     table, mean = campaign_table(rows)
     estimators = sorted({str(r.get("estimator", "?")) for r in rows})
-    odometry = config.perception.odometry
+    odometry = base.perception.odometry
     (out / "cases.json").write_text(json.dumps(rows, indent=2, default=float) + "\n")
     (out / "summary.json").write_text(json.dumps(
         {"cases": len(rows), "seed": args.seed, "estimator": estimators, "odometry": odometry,
@@ -200,11 +199,7 @@ def register(subparsers) -> None:
     parser.add_argument("--cases", type=int, default=10, help="number of cases (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="campaign seed")
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--scenario", default=None, help="base scenario YAML")
-    parser.add_argument("--hole", type=int, default=None, help="hole index k")
-    parser.add_argument("--estimator", choices=("auto", "oracle", "network"), default=None)
-    parser.add_argument("--odometry", choices=("visual", "oracle"), default=None,
-                        help="calibration camera trajectory (default: the scenario's)")
+    add_scenario_arguments(parser, task=True)
     parser.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
     parser.add_argument("--ray-address", default=None, help="run the cases as Ray tasks there")
     parser.add_argument("--quiet", action="store_true")

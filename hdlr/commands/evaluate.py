@@ -15,7 +15,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--split", default="train_pbr", help="split folder inside the dataset")
     parser.add_argument("--rgb-refine", action=argparse.BooleanOptionalAction, default=None,
                         help="refine the PnP poses on the image's edges (RGB only, before any depth refinement; "
-                             "default: PipelineConfig.rgb_refine)")
+                             "default: EstimatorConfig.rgb_refine)")
     parser.add_argument("--depth-refine", action="store_true", help="refine the RGB poses with the depth image")
     parser.add_argument("--depth-method", choices=["auto", "ray", "fit", "icp"], default="auto",
                         help="depth refinement: ray scaling only; then a plane (slab) / cylinder (peg) fit; "
@@ -28,10 +28,10 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from hdlr.perception.estimator import WEIGHTS_DIR, PipelineConfig, PoseEstimatorPipeline
+    from hdlr.perception.estimator import WEIGHTS_DIR, EstimatorConfig, PoseEstimatorPipeline
     from hdlr.perception.evaluation import evaluate_pipeline, write_results
 
-    config = PipelineConfig(depth_refine=args.depth_refine, threads=args.threads)
+    config = EstimatorConfig(depth_refine=args.depth_refine, threads=args.threads)
     if args.rgb_refine is not None:
         config.rgb_refine = args.rgb_refine
     config.depth.method = args.depth_method

@@ -15,7 +15,8 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from hdlr.diagrams.crane_control import CraneControl, add_crane_control, export_control_ports
 from hdlr.diagrams.crane_station import set_crane_configuration
-from hdlr.diagrams.scenario import Scenario, load_scenario
+from hdlr.commands.scenario_args import add_scenario_arguments, scenario_from_args
+from hdlr.scenario import Scenario
 from hdlr.kinematics import check_goal, rotation_angle
 from hdlr.systems.pose_vector import PoseVector
 
@@ -213,7 +214,7 @@ def plot_move(logs: MoveLogs, path: Path) -> None:
 
 
 def move_command(args) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = scenario_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meshcat = None
@@ -252,7 +253,7 @@ def register(subparsers) -> None:
         "move", help="simulate one point-to-point TCP move of the flexible crane"
     )
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--scenario", default=None, help="scenario YAML (default: default.yaml)")
+    add_scenario_arguments(parser)
     parser.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=move_command)

@@ -15,9 +15,9 @@ from pydrake.systems.analysis import Simulator
 
 from hdlr import vision_control as vc
 from hdlr.diagrams.crane_station import set_crane_configuration
-from hdlr.diagrams.pipeline import Pipeline, load_case_from_args, make_pipeline
-from hdlr.diagrams.pipeline_config import PipelineConfig
-from hdlr.diagrams.scenario import Scenario
+from hdlr.commands.scenario_args import add_scenario_arguments, scenario_from_args
+from hdlr.diagrams.pipeline import Pipeline, make_pipeline
+from hdlr.scenario import Scenario
 from hdlr.models.objects import PEG_OBJ_ID, SLAB_OBJ_ID, PegGeometry, SlabGeometry, hole_diameters
 
 LOG_PERIOD_S = 0.1  # sampling of the logged signals (the estimates are logged per image)
@@ -46,12 +46,11 @@ def _ctx(system, root):
     return system.GetMyContextFromRoot(root)
 
 
-def run_case(scenario: Scenario, config: PipelineConfig | None = None, meshcat=None,
+def run_case(scenario: Scenario, meshcat=None,
              progress: bool = False, montage: bool = True, estimator=None,
              add_calibrator=None) -> tuple[dict, RunLogs, str | None]:
     """Simulates one case to the end of the task (+ final hold); returns (summary, logs, replay)."""
-    config = config or PipelineConfig()
-    diagram, pipeline = make_pipeline(scenario, config, meshcat, estimator, add_calibrator)
+    diagram, pipeline = make_pipeline(scenario, meshcat, estimator, add_calibrator)
     context = diagram.CreateDefaultContext()
     station = pipeline.vision.control.station
     q0 = np.radians(scenario.crane.initial_joint_angles_deg)
@@ -63,7 +62,7 @@ def run_case(scenario: Scenario, config: PipelineConfig | None = None, meshcat=N
     if station.visualizer is not None:
         station.visualizer.StartRecording(False)
 
-    logs = RunLogs(X_O2Hk=pipeline.X_O2Hk, depth_offset=config.sequencer.depth_offset,
+    logs = RunLogs(X_O2Hk=pipeline.X_O2Hk, depth_offset=scenario.sequencer.depth_offset,
                    K=scenario.camera.K())
     sequencer = pipeline.sequencer
     seq_context = _ctx(sequencer, context)
@@ -90,7 +89,7 @@ def run_case(scenario: Scenario, config: PipelineConfig | None = None, meshcat=N
                 _capture(pipeline, context, logs, label)
         last_phase = status.phase
         if status.finished and end_time == math.inf:
-            end_time = t + (config.sequencer.final_hold_s if status.phase == "done" else 1.0)
+            end_time = t + (scenario.sequencer.final_hold_s if status.phase == "done" else 1.0)
         if t >= end_time - 1e-9:
             break
         simulator.AdvanceTo(t + LOG_PERIOD_S)
@@ -170,7 +169,7 @@ def error_series(logs: RunLogs, which: str = "filtered"):
 
 def summarize(scenario, pipeline: Pipeline, pipeline_context, logs: RunLogs, status, goal_status,
               sim_time, wall) -> dict:
-    config = pipeline.config
+    config = pipeline.scenario
     t = np.array(logs.t)
     last = t >= t[-1] - LAST_S
     times, euler, p_C = error_series(logs)
@@ -477,7 +476,7 @@ def print_summary(summary: dict) -> None:
 
 
 def run_command(args) -> int:
-    scenario, config = load_case_from_args(args)
+    scenario = scenario_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meshcat = None
@@ -485,7 +484,7 @@ def run_command(args) -> int:
         from pydrake.geometry import Meshcat
 
         meshcat = Meshcat()
-    summary, logs, replay = run_case(scenario, config, meshcat, progress=not args.quiet)
+    summary, logs, replay = run_case(scenario, meshcat, progress=not args.quiet)
     if replay is not None:
         (out / "replay.html").write_text(replay)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -501,13 +500,7 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "run", help="one full vision-based positioning case (orientation, calibration, position)")
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--scenario", default=None, help="scenario YAML (default: default.yaml)")
-    parser.add_argument("--hole", type=int, default=None, help="hole index k (default: scenario)")
-    parser.add_argument("--estimator", choices=("auto", "oracle", "network"), default=None,
-                        help="pose estimator (default: the scenario's, auto = network if present)")
-    parser.add_argument("--odometry", choices=("visual", "oracle"), default=None,
-                        help="camera trajectory for the calibration (default: the scenario's, "
-                             "visual = VisualOdometry; oracle = truth + noise, labelled)")
+    add_scenario_arguments(parser, task=True)
     parser.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     parser.set_defaults(func=run_command)

@@ -23,61 +23,18 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from hdlr.diagrams.crane_station import FLANGE_BODY
-from hdlr.diagrams.scenario import Scenario
+from hdlr.scenario import Scenario
+from hdlr.scenario.vision import OdometrySceneConfig
 from hdlr.diagrams.scene import nominal_peg_mount
 from hdlr.diagrams.vision_station import VisionStation, add_vision_station
 from hdlr.models.objects import PEG_OBJ_PATH
-from hdlr.perception.odometry import VisualOdometryConfig
 from hdlr.perception.tool_mask import (
-    ToolMaskConfig, box_vertices, cylinder_vertices, eye_in_hand_tool_mask, load_obj_vertices,
+    box_vertices, cylinder_vertices, eye_in_hand_tool_mask, load_obj_vertices,
     transform_points)
-from hdlr.systems.calibration_path_sequencer import (
-    CalibrationPathSequencer, CalibrationSequencerConfig)
+from hdlr.systems.calibration_path_sequencer import CalibrationPathSequencer
 from hdlr.systems.motion_calibrator import MotionCalibrator
 from hdlr.systems.pose_vector import PoseVector
 from hdlr.systems.visual_odometry import VisualOdometry
-
-
-@dataclasses.dataclass
-class OdometrySceneConfig:
-    """Texture and clutter for the odometry to track. The default room is plain grey: a
-    feature-less wall and floor leave lateral motion unobservable (measured: the OpenCV RGB-D
-    odometry saw 0.5 of 53 mm of sideways motion), as the paper warns for SLAM in untextured
-    surroundings. This dresses the room like a lab: textured posters on the back wall and the
-    floor, and textured boxes that give the depth term surfaces facing sideways."""
-
-    enabled: bool = True
-    # Random multi-scale texture: image size [px], blob scales [cells across], seed.
-    texture_size: int = 1024
-    texture_scales: list[int] = dataclasses.field(default_factory=lambda: [16, 64, 256])
-    texture_seed: int = 7
-    # "two_colour": the blobs blend two random colours per texture (the family of the dataset's
-    # background textures, so the pose networks have seen such surfaces); "full": independent
-    # random colours per blob (harder for the pose networks; measured: the peg was lost in 4 of
-    # 5 campaign cases' first views).
-    palette: str = "two_colour"
-    # Clutter boxes standing on the floor: x, y [m] of the centre, width and height [m] each
-    # (low ones near the slab, tall ones further out so a camera looking level sees some too).
-    boxes: list[list[float]] = dataclasses.field(default_factory=lambda: [
-        [5.6, -0.9, 0.4, 0.8], [5.3, 0.9, 0.3, 1.1], [6.2, -1.6, 0.5, 1.5],
-        [6.4, 1.5, 0.5, 1.8], [5.0, -0.5, 0.25, 0.5], [4.9, 0.6, 0.3, 0.6],
-        [7.0, -0.6, 0.4, 2.8], [7.2, 0.8, 0.5, 3.2], [6.8, -2.4, 0.6, 3.0],
-        [6.9, 2.3, 0.6, 2.6]])
-
-
-@dataclasses.dataclass
-class CalibrationDiagramConfig:
-    """Settings of the calibration phase that the scenario's CalibrationConfig does not hold."""
-
-    odometry: VisualOdometryConfig = dataclasses.field(default_factory=VisualOdometryConfig)
-    # Odometry rate [Hz] (the paper: 30 FPS at 640x480); the calibrator records at it too.
-    odometry_rate_hz: float = 30.0
-    tool_mask: ToolMaskConfig = dataclasses.field(default_factory=ToolMaskConfig)
-    sequencer: CalibrationSequencerConfig = dataclasses.field(
-        default_factory=CalibrationSequencerConfig)
-    odometry_scene: OdometrySceneConfig = dataclasses.field(default_factory=OdometrySceneConfig)
-    # The calibrator refuses to publish when more than this fraction of VO frames failed.
-    max_vo_failure_fraction: float = 0.2
 
 
 @dataclasses.dataclass
@@ -126,9 +83,10 @@ def odometry_texture(config: OdometrySceneConfig, index: int) -> str:
     return str(path)
 
 
-def add_odometry_scene(vision: VisionStation, scenario: Scenario,
-                       config: OdometrySceneConfig) -> None:
-    """Registers the posters and boxes as anchored perception geometry (world-fixed)."""
+def add_odometry_scene(vision: VisionStation, scenario: Scenario) -> None:
+    """Registers the posters and boxes of ``scene.odometry_textures`` as anchored perception
+    geometry (world-fixed)."""
+    config = scenario.scene.odometry_textures
     if not config.enabled:
         return
     plant, scene_graph = vision.control.station.plant, vision.control.station.scene_graph
@@ -180,8 +138,7 @@ def flange_parts(vision: VisionStation) -> list[np.ndarray]:
     return parts
 
 
-def odometry_tool_mask(scenario: Scenario, vision: VisionStation,
-                       config: ToolMaskConfig = ToolMaskConfig()) -> np.ndarray:
+def odometry_tool_mask(scenario: Scenario, vision: VisionStation) -> np.ndarray:
     """The static validity mask of the odometry camera: the peg's CAD at its nominal mount
     (widened for the unknown mount offset) and the flange geometry, projected."""
     camera = scenario.odometry_camera
@@ -189,22 +146,21 @@ def odometry_tool_mask(scenario: Scenario, vision: VisionStation,
     return eye_in_hand_tool_mask(
         camera.K(), camera.width, camera.height, vision.X_FC, load_obj_vertices(PEG_OBJ_PATH),
         nominal_peg_mount(objects), objects.mount_offset_position_std,
-        objects.mount_offset_angle_std_deg, flange_parts(vision), config)
+        objects.mount_offset_angle_std_deg, flange_parts(vision), scenario.calibration.tool_mask)
 
 
 def add_odometry_and_calibrator(builder: DiagramBuilder, vision: VisionStation,
-                                scenario: Scenario, recording,
-                                config: CalibrationDiagramConfig = CalibrationDiagramConfig(),
-                                use_tool_mask: bool = True
+                                scenario: Scenario, recording, use_tool_mask: bool = True
                                 ) -> tuple[VisualOdometry, MotionCalibrator, np.ndarray]:
     """Adds the odometry scene, VisualOdometry on the station's odometry camera and the
     MotionCalibrator on the rigid kinematics, both switched by the `recording` output port.
     Returns (odometry, calibrator, tool mask)."""
     if vision.odometry_camera is None:
         raise ValueError("the vision station has no odometry camera")
-    add_odometry_scene(vision, scenario, config.odometry_scene)
+    config = scenario.calibration
+    add_odometry_scene(vision, scenario)
     period = 1.0 / config.odometry_rate_hz
-    mask = odometry_tool_mask(scenario, vision, config.tool_mask)
+    mask = odometry_tool_mask(scenario, vision)
     odometry = builder.AddNamedSystem("visual_odometry", VisualOdometry(
         scenario.odometry_camera.K(), config.odometry, mask if use_tool_mask else None, period))
     calibrator = builder.AddNamedSystem("motion_calibrator", MotionCalibrator(
@@ -222,34 +178,32 @@ def add_odometry_and_calibrator(builder: DiagramBuilder, vision: VisionStation,
 
 
 def add_pipeline_calibrator(builder: DiagramBuilder, vision: VisionStation, sequencer,
-                            scenario: Scenario,
-                            config: CalibrationDiagramConfig = CalibrationDiagramConfig()):
+                            scenario: Scenario):
     """The `add_calibrator` hook of `hdlr.diagrams.pipeline.make_pipeline`: real visual
     odometry and MotionCalibrator driven by the TaskSequencer's ``calibration_recording``.
     Returns (calibrator, its ``calibration_result`` port)."""
     _, calibrator, _ = add_odometry_and_calibrator(
-        builder, vision, scenario, sequencer.calibration_recording_output, config)
+        builder, vision, scenario, sequencer.calibration_recording_output)
     return calibrator, calibrator.calibration_result_output
 
 
-def add_calibration(builder: DiagramBuilder, scenario: Scenario,
-                    config: CalibrationDiagramConfig = CalibrationDiagramConfig(),
-                    meshcat=None, use_tool_mask: bool = True) -> CalibrationStation:
+def add_calibration(builder: DiagramBuilder, scenario: Scenario, meshcat=None,
+                    use_tool_mask: bool = True) -> CalibrationStation:
     """Adds the vision station (odometry stream only), the calibration path sequencer, the
     odometry and the calibrator, wired, with the evaluation loggers."""
     vision = add_vision_station(builder, scenario, meshcat, pose_camera=False,
                                 odometry_camera=True)
     control = vision.control
     sequencer = builder.AddNamedSystem("calibration_path_sequencer", CalibrationPathSequencer(
-        scenario.calibration.path, config.sequencer, period=0.01))
+        scenario.calibration.path, scenario.calibration.execution, period=0.01))
     X_BT_measured = control.forward_kinematics.X_BT_output
     builder.Connect(X_BT_measured, sequencer.X_BT_measured_input)
     builder.Connect(control.trajectory.goal_status_output, sequencer.goal_status_input)
     builder.Connect(sequencer.X_BT_ref_output, control.trajectory.X_BT_ref_input)
     odometry, calibrator, mask = add_odometry_and_calibrator(
-        builder, vision, scenario, sequencer.recording_output, config, use_tool_mask)
+        builder, vision, scenario, sequencer.recording_output, use_tool_mask)
 
-    period = 1.0 / config.odometry_rate_hz
+    period = 1.0 / scenario.calibration.odometry_rate_hz
     loggers = {}
     for name, port in (("X_BT_true", control.station.tcp_probe.X_AF_output),
                        ("X_BT_measured", X_BT_measured),
@@ -260,13 +214,11 @@ def add_calibration(builder: DiagramBuilder, scenario: Scenario,
     return CalibrationStation(vision, odometry, calibrator, sequencer, mask, loggers)
 
 
-def make_calibration_diagram(scenario: Scenario,
-                             config: CalibrationDiagramConfig = CalibrationDiagramConfig(),
-                             meshcat=None, use_tool_mask: bool = True
+def make_calibration_diagram(scenario: Scenario, meshcat=None, use_tool_mask: bool = True
                              ) -> tuple[Diagram, CalibrationStation]:
     """The whole calibration case as one diagram; nothing is left open."""
     builder = DiagramBuilder()
-    station = add_calibration(builder, scenario, config, meshcat, use_tool_mask)
+    station = add_calibration(builder, scenario, meshcat, use_tool_mask)
     diagram = builder.Build()
     diagram.set_name("motion_calibration")
     return diagram, station

@@ -19,77 +19,9 @@ Frames: the camera frame C follows Drake's convention (+z optical axis, +x
 right, +y down). On the crane C is the tool centre point frame `tcp`.
 """
 
-from dataclasses import dataclass
-
 import numpy as np
 
-
-@dataclass
-class CameraConfig:
-    """Pinhole intrinsics, image size and depth model of one RGB-D stream."""
-
-    # Image width and height in pixels (pose estimation stream: 1280x720).
-    width: int = 1280
-    height: int = 720
-    # Focal lengths in pixels (90-degree horizontal field of view at 1280 px).
-    fx: float = 640.0
-    fy: float = 640.0
-    # Principal point in pixels; pixel centres at integer coordinates.
-    cx: float = 639.5
-    cy: float = 359.5
-    # Render clipping planes in metres (must contain the depth range).
-    clipping_near: float = 0.05
-    clipping_far: float = 20.0
-    # Valid depth range in metres (AE470 data sheet: about 0.4-6 m optimal;
-    # 0.1 m kept as the near limit so the held peg still has depth).
-    depth_min: float = 0.1
-    depth_max: float = 6.0
-    # Name of the SceneGraph renderer the sensor uses.
-    renderer_name: str = "vtk"
-    # Whether to show the rendering in a VTK window (never in tests).
-    show_window: bool = False
-    # Optional depth noise (see `apply_depth_noise`); off by default.
-    depth_noise_enabled: bool = False
-    # Stereo axial error std at 1 m in metres; it grows with z^2
-    # (sigma_z = z^2 * subpixel / (f * baseline); 0.08 px, 640 px, 95 mm -> 1.3 mm).
-    depth_noise_std_at_1m: float = 0.0013
-    # Fraction of valid pixels randomly dropped to 0 (invalid), as stereo holes.
-    depth_dropout_fraction: float = 0.002
-
-    def validate(self):
-        if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"camera: image size must be positive, got {self.width}x{self.height}")
-        if self.fx <= 0 or self.fy <= 0:
-            raise ValueError("camera: focal lengths must be positive")
-        if not 0 < self.clipping_near <= self.depth_min < self.depth_max <= self.clipping_far:
-            raise ValueError("camera: need 0 < clipping_near <= depth_min < depth_max <= clipping_far")
-        if self.depth_noise_std_at_1m < 0 or not 0 <= self.depth_dropout_fraction < 1:
-            raise ValueError("camera: depth noise std must be >= 0 and dropout fraction in [0, 1)")
-
-    def K(self) -> np.ndarray:
-        """The 3x3 intrinsic matrix."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-
-def pose_estimation_camera() -> CameraConfig:
-    """The 1280x720 stream used for detection and pose estimation."""
-    return CameraConfig()
-
-
-def odometry_camera() -> CameraConfig:
-    """The 640x480 stream used for visual odometry (the paper: ORB-SLAM3 at 30 FPS)."""
-    return CameraConfig(width=640, height=480, fx=384.0, fy=384.0, cx=319.5, cy=239.5)
-
-
-def camera_config_for_size(width: int, height: int) -> CameraConfig:
-    """The stream of that size; another size keeps the 1280x720 horizontal field of view."""
-    for config in (pose_estimation_camera(), odometry_camera()):
-        if (config.width, config.height) == (width, height):
-            return config
-    if width <= 0 or height <= 0:
-        raise ValueError(f"camera: image size must be positive, got {width}x{height}")
-    f = 640.0 * width / 1280.0
-    return CameraConfig(width=width, height=height, fx=f, fy=f, cx=(width - 1) / 2, cy=(height - 1) / 2)
+from hdlr.scenario.vision import CameraConfig
 
 
 def make_camera_info(config: CameraConfig):

@@ -15,7 +15,7 @@ from hdlr.diagrams.crane_station import (
     revolute_springs,
     static_flex_deflection,
 )
-from hdlr.diagrams.scenario import Scenario
+from hdlr.scenario import Scenario
 from hdlr.kinematics import JOINT_NAMES, hiab033_kinematics
 
 

@@ -5,7 +5,7 @@ import dataclasses
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from hdlr.diagrams.crane_station import CraneStation, add_crane_station
-from hdlr.diagrams.scenario import Scenario
+from hdlr.scenario import Scenario
 from hdlr.systems.joint_controllers import JointControllers
 from hdlr.systems.quintic_trajectory import QuinticTrajectory
 from hdlr.systems.resolved_rate_controller import ResolvedRateController

@@ -27,7 +27,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, RandomSource
 from pydrake.common import RandomDistribution
 
-from hdlr.diagrams.scenario import Scenario
+from hdlr.scenario import Scenario
 from hdlr.kinematics import JOINT_NAMES, CraneKinematics, hiab033_kinematics
 from hdlr.models import MODELS_DIR
 from hdlr.systems.ground_truth import FramePoseProbe

@@ -16,58 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from hdlr.models.objects import PEG_OBJ_ID, PEG_OBJ_PATH, SLAB_OBJ_ID, SLAB_OBJ_PATH, SlabGeometry
-
-# Orientation that maps a frame's +z onto the parent's +x, +y onto parent -z
-# (down) and +x onto parent -y: a camera-like frame looking along parent +x.
-RPY_LOOK_ALONG_X_DEG = [-90.0, 0.0, -90.0]
-
-
-@dataclass
-class ObjectsConfig:
-    """Where the peg and the slab are."""
-
-    # Nominal peg mount X_FO1 in the wrist flange frame F: tip 0.75 m ahead, on the flange axis.
-    p_FO1: list[float] = field(default_factory=lambda: [0.75, 0.0, 0.0])
-    # Nominal roll-pitch-yaw of O1 in F in degrees: peg +z along flange +x.
-    rpy_FO1_deg: list[float] = field(default_factory=lambda: list(RPY_LOOK_ALONG_X_DEG))
-    # Std of the unknown mount offset (per axis, in O1), metres; truncated at 3 std.
-    mount_offset_position_std: float = 0.003
-    # Std of the unknown mount offset angles (roll, pitch, yaw in O1), degrees; truncated at 3 std.
-    mount_offset_angle_std_deg: float = 1.0
-    # Slab pose X_WO2: front-face centre about 1 m in front of the nominal camera.
-    p_WO2: list[float] = field(default_factory=lambda: [5.5, 0.0, 1.3])
-    # Slab roll-pitch-yaw in W in degrees: upright, +z (into the slab) along world +x.
-    rpy_WO2_deg: list[float] = field(default_factory=lambda: list(RPY_LOOK_ALONG_X_DEG))
-    # Whether a stand (box from the floor to the slab's lower edge) carries the slab.
-    slab_stand: bool = True
-
-
-@dataclass
-class SceneConfig:
-    """Room and lights around the objects."""
-
-    objects: ObjectsConfig = field(default_factory=ObjectsConfig)
-    # Floor extent (square, centred under the work area at x = floor_centre_x), metres.
-    floor_size: float = 16.0
-    floor_centre_x: float = 4.0
-    # Back wall distance along +x from the world origin, and side walls at +-side_wall_y.
-    back_wall_x: float = 8.0
-    side_wall_y: float = 4.0
-    # Wall height, metres.
-    wall_height: float = 4.0
-    # Colours (RGBA) of the floor and the walls.
-    floor_rgba: list[float] = field(default_factory=lambda: [0.45, 0.45, 0.42, 1.0])
-    wall_rgba: list[float] = field(default_factory=lambda: [0.75, 0.74, 0.70, 1.0])
-    # Lights: world-frame point lights above the work area (x, y, z triples, flattened) ...
-    light_positions: list[float] = field(default_factory=lambda: [4.0, -2.0, 3.5, 6.0, 2.0, 3.5])
-    # ... with this intensity each, plus a camera-frame headlight of headlight_intensity.
-    light_intensity: float = 0.6
-    headlight_intensity: float = 0.5
-    # Background colour where nothing is rendered (RGB in [0, 1]).
-    clear_rgb: list[float] = field(default_factory=lambda: [0.8, 0.85, 0.9])
-    # SceneGraph renderer name (the cameras' renderer_name must match).
-    renderer_name: str = "vtk"
-
+from hdlr.scenario.vision import ObjectsConfig, SceneConfig
 
 @dataclass
 class SceneObjects:

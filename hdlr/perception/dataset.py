@@ -155,7 +155,7 @@ class DatasetConfig:
 
 
 def camera_config(config: DatasetConfig):
-    from hdlr.diagrams.camera import camera_config_for_size
+    from hdlr.scenario.vision import camera_config_for_size
 
     camera = camera_config_for_size(config.width, config.height)
     camera.validate()
@@ -399,8 +399,9 @@ def _build_setting(config: DatasetConfig, camera, generator, texture_dir: Path, 
     from pydrake.systems.framework import DiagramBuilder
 
     from hdlr.diagrams.camera import add_rgbd_sensor
+    from hdlr.scenario.vision import SceneConfig
     from hdlr.diagrams.scene import (
-        SceneConfig, add_peg_body, add_renderer, add_room, add_slab_body, add_slab_stand,
+        add_peg_body, add_renderer, add_room, add_slab_body, add_slab_stand,
         make_render_engine_params, model_instance_named, register_visual,
     )
 

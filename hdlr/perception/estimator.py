@@ -6,7 +6,7 @@ object without a pose (bad image, no detection, too few inliers) gets `X_CO=None
 nothing here invents a pose.
 
 Scales: the detector sees the image resized to focal length `DetectorConfig.focal_px`, the pose
-networks crops of the image resized to `PipelineConfig.working_focal_px` (the training data's
+networks crops of the image resized to `EstimatorConfig.working_focal_px` (the training data's
 focal length, 384 px = the 640x480 stream), so every network sees objects at the size it learnt.
 """
 
@@ -46,7 +46,7 @@ class WeightsError(RuntimeError):
 
 
 @dataclass
-class PipelineConfig:
+class EstimatorConfig:
     """Settings of one look."""
 
     # Pose-network crops are cut from the image resized to this focal length (px).
@@ -165,12 +165,12 @@ def fuse_batch_norms(model):
 class PoseEstimatorPipeline:
     """Detector + one pose network per object + PnP-RANSAC (+ depth refinement)."""
 
-    def __init__(self, detector, pose_networks: dict, leaf_centroids: dict, config: PipelineConfig | None = None,
+    def __init__(self, detector, pose_networks: dict, leaf_centroids: dict, config: EstimatorConfig | None = None,
                  models: dict | None = None):
         self.detector = detector
         self.pose_networks = pose_networks
         self.leaf_centroids = leaf_centroids
-        self.config = config or PipelineConfig()
+        self.config = config or EstimatorConfig()
         self._models = models or {}  # obj_id -> (vertices mm, faces): for depth refinement and drawing
         self._raycasters = {}
         self._icp_targets = {}
@@ -178,7 +178,7 @@ class PoseEstimatorPipeline:
         self._primitives_cache = None
 
     @classmethod
-    def load(cls, weights_dir: Path, config: PipelineConfig | None = None) -> "PoseEstimatorPipeline":
+    def load(cls, weights_dir: Path, config: EstimatorConfig | None = None) -> "PoseEstimatorPipeline":
         weights_dir = Path(weights_dir)
         detector_path = weights_dir / "detector.pt"
         detector = _build(load_weights(detector_path), detector_path)
@@ -191,9 +191,9 @@ class PoseEstimatorPipeline:
         return cls(detector, networks, centroids, config)
 
     @classmethod
-    def load_default(cls, depth_refine: bool = False, config: PipelineConfig | None = None) -> "PoseEstimatorPipeline":
+    def load_default(cls, depth_refine: bool = False, config: EstimatorConfig | None = None) -> "PoseEstimatorPipeline":
         """The shipped weights (hdlr/models/weights/)."""
-        config = config or PipelineConfig()
+        config = config or EstimatorConfig()
         config.depth_refine = depth_refine or config.depth_refine
         return cls.load(WEIGHTS_DIR, config)
 

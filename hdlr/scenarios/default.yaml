@@ -1,5 +1,5 @@
 # The default hdlr scenario. Every key is optional: what is left out keeps the default of
-# hdlr/diagrams/scenario.py, and a key that does not exist there is an error.
+# hdlr/scenario/ (the dataclasses), and a key that does not exist there is an error.
 random_seed: 0
 crane:
   initial_joint_angles_deg: [0.0, 30.0, -65.0, 0.0, 35.0, 0.0]

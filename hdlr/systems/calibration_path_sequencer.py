@@ -11,28 +11,9 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from hdlr.calibration.path import (
-    CalibrationPathConfig, calibration_path_waypoints, quintic_time_scaling)
+    CalibrationPathConfig, CalibrationSequencerConfig, calibration_path_waypoints,
+    quintic_time_scaling)
 from hdlr.systems.quintic_trajectory import GoalStatus
-
-
-@dataclasses.dataclass
-class CalibrationSequencerConfig:
-    """When the path starts and how long it rests around its motions."""
-
-    # Simulation time [s] at which the path starts from the current TCP pose.
-    start_time_s: float = 0.2
-    # Recording (and VO) runs this long [s] at rest before the first waypoint is sent, so that
-    # C0 is a frame at rest.
-    lead_time_s: float = 0.2
-    # Rest [s] after each arrival before the next waypoint (and after the last, before the
-    # recording stops), letting the boom's oscillation decay.
-    settle_time_s: float = 0.3
-    # Each segment is executed in its `segment_durations` by streaming goals along its quintic
-    # profile at this period [s]: the trajectory generator's own speed limits would drive it
-    # several times faster, and the dynamic boom deflection of a fast path costs the matching
-    # accuracy. 0 sends only the waypoints (each segment then moves at the trajectory's limits
-    # and the duration is only the least time spent on it).
-    reference_period_s: float = 0.1
 
 
 @dataclasses.dataclass(frozen=True)

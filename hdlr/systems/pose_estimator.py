@@ -136,12 +136,12 @@ class NetworkEstimator:
         return True
 
     @staticmethod
-    def load_default(K: np.ndarray, depth_refine: bool = True,
-                     priors: dict | None = None) -> "NetworkEstimator":
+    def load_default(K: np.ndarray, config=None, priors: dict | None = None
+                     ) -> "NetworkEstimator":
+        """The shipped weights with `config` (an EstimatorConfig; default: its defaults)."""
         from hdlr.perception.estimator import PoseEstimatorPipeline
 
-        return NetworkEstimator(PoseEstimatorPipeline.load_default(depth_refine=depth_refine), K,
-                                priors)
+        return NetworkEstimator(PoseEstimatorPipeline.load_default(config=config), K, priors)
 
     def estimate(self, rgb: np.ndarray, depth: np.ndarray) -> dict:
         out = {}

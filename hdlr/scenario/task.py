@@ -1,13 +1,34 @@
-"""Scenario sections of the vision-based positioning pipeline (loadable with yaml_load_typed).
-
-They are fields of `Scenario` (perception, consistency, gma, sequencer, case);
-`PipelineConfig` bundles them for the pipeline builder (`hdlr.diagrams.pipeline.pipeline_config`).
-"""
+"""Scenario sections of the vision-based positioning task: the motion-based calibration phase,
+perception, the consistency checks, the GMA filter, the task sequencer and the campaign's case
+variation."""
 
 import dataclasses
-from pathlib import Path
 
-from pydrake.common.yaml import yaml_load_typed
+from hdlr.calibration.config import CalibrationConfig
+from hdlr.calibration.path import CalibrationSequencerConfig
+from hdlr.perception.estimator import EstimatorConfig
+from hdlr.perception.odometry import VisualOdometryConfig
+from hdlr.perception.tool_mask import ToolMaskConfig
+
+
+@dataclasses.dataclass
+class CalibrationSection(CalibrationConfig):
+    """The calibration phase: the path and its matching (`CalibrationConfig`, what
+    `hdlr.calibration.calibrate` reads), how the path is executed, and the visual odometry
+    that tracks the camera along it."""
+
+    # When the path starts (in `hdlr calibrate`), its rests and the streamed references; the
+    # loop's TaskSequencer executes the path with the same settings.
+    execution: CalibrationSequencerConfig = dataclasses.field(
+        default_factory=CalibrationSequencerConfig)
+    # RGB-D odometry on the 640x480 stream.
+    odometry: VisualOdometryConfig = dataclasses.field(default_factory=VisualOdometryConfig)
+    # Odometry rate [Hz] (the paper: 30 FPS at 640x480); the calibrator records at it too.
+    odometry_rate_hz: float = 30.0
+    # The static mask of the tool in the odometry image.
+    tool_mask: ToolMaskConfig = dataclasses.field(default_factory=ToolMaskConfig)
+    # The calibrator refuses to publish when more than this fraction of VO frames failed.
+    max_vo_failure_fraction: float = 0.2
 
 
 @dataclasses.dataclass
@@ -36,9 +57,10 @@ class PerceptionConfig:
     # the file and its training command), "oracle" (ground truth + noise, labelled in every
     # output) or "auto" (the networks when their weights load, else the oracle).
     estimator: str = "network"
-    # Refine the networks' RGB poses with the depth image (the RGB-only poses of the shipped
-    # weights are short of the floors; see hdlr/models/weights/README.md).
-    depth_refine: bool = True
+    # Settings of the network estimator's look (hdlr/perception/estimator.py): thresholds, crop,
+    # edge refinement and, on by default in the loop, refinement with the depth image.
+    network: EstimatorConfig = dataclasses.field(
+        default_factory=lambda: EstimatorConfig(depth_refine=True))
     # Estimates scored below this are published as "no estimate". The networks' score is the
     # detection confidence times the pose's verification (the fraction of the model contour found
     # on image edges, or the PnP inlier ratio when the edge refinement did not apply): the peg, a
@@ -146,25 +168,3 @@ class CaseConfig:
     # A case succeeds when the true tip ends inside hole k's radial clearance and within this
     # depth error (m), no unsafe command was sent and the task did not abort.
     max_depth_error: float = 0.015
-
-
-@dataclasses.dataclass
-class PipelineConfig:
-    perception: PerceptionConfig = dataclasses.field(default_factory=PerceptionConfig)
-    consistency: ConsistencyConfig = dataclasses.field(default_factory=ConsistencyConfig)
-    gma: GmaConfig = dataclasses.field(default_factory=GmaConfig)
-    sequencer: SequencerConfig = dataclasses.field(default_factory=SequencerConfig)
-    case: CaseConfig = dataclasses.field(default_factory=CaseConfig)
-
-
-def load_pipeline_config(filename: str | Path | None = None, *, data: str | None = None
-                         ) -> PipelineConfig:
-    """The pipeline sections from YAML (defaults when neither is given)."""
-    if data is None and filename is None:
-        return PipelineConfig()
-    if data is None:
-        data = Path(filename).read_text()
-    try:
-        return yaml_load_typed(schema=PipelineConfig, data=data, defaults=PipelineConfig())
-    except RuntimeError as error:
-        raise ValueError(f"invalid pipeline config: {error}") from None

@@ -1,0 +1,37 @@
+"""The scenario options every simulating command takes: a file, YAML overrides, and shorthands."""
+
+import argparse
+
+from hdlr.scenario import Scenario, load_scenario
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser, *, task: bool = False) -> None:
+    """``--scenario FILE`` and ``--scenario-text YAML`` (repeatable, applied in order); with
+    `task`, also the ``--hole``, ``--estimator`` and ``--odometry`` shorthands of the
+    vision-based positioning task."""
+    parser.add_argument("--scenario", default=None,
+                        help="scenario YAML (default: hdlr/scenarios/default.yaml)")
+    parser.add_argument("--scenario-text", action="append", default=[], metavar="YAML",
+                        help="YAML applied on top of the scenario, e.g. "
+                             "'{sequencer: {hole_index: 2}}' (repeatable)")
+    if task:
+        parser.add_argument("--hole", type=int, default=None,
+                            help="hole index k (sequencer.hole_index)")
+        parser.add_argument("--estimator", choices=("auto", "oracle", "network"), default=None,
+                            help="perception.estimator: network (the trained networks), oracle "
+                                 "(truth + noise, labelled), auto (network if present)")
+        parser.add_argument("--odometry", choices=("visual", "oracle"), default=None,
+                            help="perception.odometry: visual (VisualOdometry) or oracle (truth "
+                                 "+ noise, labelled)")
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """The scenario the options describe; the shorthands are applied last."""
+    overrides = list(args.scenario_text)
+    if getattr(args, "hole", None) is not None:
+        overrides.append(f"sequencer: {{hole_index: {int(args.hole)}}}")
+    if getattr(args, "estimator", None) is not None:
+        overrides.append(f"perception: {{estimator: {args.estimator}}}")
+    if getattr(args, "odometry", None) is not None:
+        overrides.append(f"perception: {{odometry: {args.odometry}}}")
+    return load_scenario(args.scenario, data=overrides)

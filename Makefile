@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out/demo
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test lint bench clean
 
 install: $(STAMP)
 
@@ -24,7 +24,11 @@ demo: install
 	$(BIN)/hdlr run --out $(OUT)
 
 test: install
+	$(BIN)/ruff check hdlr tests benchmarks
 	$(BIN)/python -m pytest -q tests --nbmake notebooks
+
+lint: install
+	$(BIN)/ruff check hdlr tests benchmarks
 
 bench: install
 	$(BIN)/python benchmarks/bench_control_loop.py

@@ -12,7 +12,8 @@ import torch
 
 from hdlr.scenario.vision import pose_estimation_camera
 from hdlr.perception.dataset import DatasetConfig, generate_dataset
-from hdlr.perception.estimator import WEIGHTS_DIR, EstimatorConfig, PoseEstimatorPipeline, WeightsError
+from hdlr.perception.estimator import EstimatorConfig, PoseEstimatorPipeline
+from hdlr.perception.weights import WEIGHTS_DIR, WeightsError
 from hdlr.perception.evaluation import evaluate_pipeline
 
 torch.set_num_threads(1)

@@ -60,7 +60,7 @@ def test_loss_weights_and_learning():
 def test_fused_batch_norms_give_the_same_outputs():
     import copy
 
-    from hdlr.perception.estimator import fuse_batch_norms
+    from hdlr.perception.weights import fuse_batch_norms
 
     torch.manual_seed(1)
     net = make_pose_network(PoseNetworkConfig(bits=10, crop_size=64, channels=[8, 16, 16, 32]))

@@ -28,7 +28,8 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from hdlr.perception.estimator import WEIGHTS_DIR, EstimatorConfig, PoseEstimatorPipeline
+    from hdlr.perception.estimator import EstimatorConfig, PoseEstimatorPipeline
+    from hdlr.perception.weights import WEIGHTS_DIR
     from hdlr.perception.evaluation import evaluate_pipeline, write_results
 
     config = EstimatorConfig(depth_refine=args.depth_refine, threads=args.threads)

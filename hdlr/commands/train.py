@@ -151,7 +151,7 @@ def _train(setup, args, out, name, config, log) -> int:
         state = ckpt["state"]
         log(f"resumed at epoch {state['epoch']}, {state['elapsed'] / 60:.1f} min trained")
     elif args.init:
-        from hdlr.perception.estimator import load_weights
+        from hdlr.perception.weights import load_weights
 
         payload = load_weights(Path(args.init))
         if payload.get("network_config") != asdict(setup["net_config"]):

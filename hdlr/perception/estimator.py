@@ -21,15 +21,10 @@ import numpy as np
 from hdlr.perception.depth_refinement import DepthRefinementConfig, Primitive, model_tree, refine_pose_with_depth
 from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, object_edges, refine_pose_with_edges
 from hdlr.perception.pose_solver import PnpConfig, SquareCrop, correspondences_from_codes, solve_pnp
+from hdlr.perception.weights import WEIGHTS_DIR, build_network, load_weights
 
-WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "models" / "weights"
 OBJECT_NAMES = {1: "peg", 2: "slab"}
 SOURCE_NETWORK = "zebrapose-cpu"
-TRAIN_COMMANDS = {
-    "detector.pt": "hdlr train detector --dataset DIR --out DIR",
-    "pose_peg.pt": "hdlr train pose --object peg --dataset DIR --out DIR",
-    "pose_slab.pt": "hdlr train pose --object slab --dataset DIR --out DIR",
-}
 
 
 def depth_primitives() -> dict:
@@ -39,10 +34,6 @@ def depth_primitives() -> dict:
     peg = PegGeometry()
     return {1: Primitive("cylinder", (0.0, 0.0, 1.0), peg.diameter / 2 * 1000.0, end_beyond_mm=peg.chamfer * 1000.0),
             2: Primitive("plane", (0.0, 0.0, 1.0), 0.0, outline_mm=(SlabGeometry().width * 1000.0, SlabGeometry().height * 1000.0))}
-
-
-class WeightsError(RuntimeError):
-    """Weights are missing or unreadable; the message names the file and the command that trains it."""
 
 
 @dataclass
@@ -114,54 +105,6 @@ class PoseEstimate:
         return self.X_CO is not None
 
 
-def load_weights(path: Path) -> dict:
-    """The payload written by `hdlr train`, or WeightsError naming the file and the training command."""
-    import torch
-
-    path = Path(path)
-    command = TRAIN_COMMANDS.get(path.name, "hdlr train ...")
-    if not path.is_file():
-        raise WeightsError(f"weights file {path} is missing; train it with `{command}` (see hdlr/models/weights/README.md)")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as error:  # noqa: BLE001 - any unpickling failure means a corrupt file
-        raise WeightsError(f"weights file {path} is corrupt ({type(error).__name__}: {error}); retrain it with `{command}`") from None
-    if not isinstance(payload, dict) or payload.get("format") != "hdlr-weights-1" or "state_dict" not in payload:
-        raise WeightsError(f"weights file {path} is not an hdlr weights file; retrain it with `{command}`")
-    return payload
-
-
-def _build(payload, path):
-    from hdlr.perception.detector import DetectorConfig, make_detector
-    from hdlr.perception.pose_network import PoseNetworkConfig, make_pose_network
-
-    if payload.get("kind") == "detector":
-        model = make_detector(DetectorConfig(**payload["network_config"]))
-    else:
-        model = make_pose_network(PoseNetworkConfig(**payload["network_config"]))
-    try:
-        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in payload["state_dict"].items()})
-    except RuntimeError as error:
-        raise WeightsError(f"weights file {path} does not fit its network ({error}); retrain it with "
-                           f"`{TRAIN_COMMANDS.get(Path(path).name, 'hdlr train ...')}`") from None
-    return fuse_batch_norms(model.eval())
-
-
-def fuse_batch_norms(model):
-    """Folds every BatchNorm that follows a convolution into it (inference only: same outputs, faster)."""
-    from torch import nn
-    from torch.nn.utils.fusion import fuse_conv_bn_eval
-
-    for module in model.modules():
-        if isinstance(module, nn.Sequential):
-            layers = list(module)
-            for i in range(len(layers) - 1):
-                if isinstance(layers[i], nn.Conv2d) and isinstance(layers[i + 1], nn.BatchNorm2d):
-                    module[i] = fuse_conv_bn_eval(layers[i], layers[i + 1])
-                    module[i + 1] = nn.Identity()
-    return model
-
-
 class PoseEstimatorPipeline:
     """Detector + one pose network per object + PnP-RANSAC (+ depth refinement)."""
 
@@ -181,12 +124,12 @@ class PoseEstimatorPipeline:
     def load(cls, weights_dir: Path, config: EstimatorConfig | None = None) -> "PoseEstimatorPipeline":
         weights_dir = Path(weights_dir)
         detector_path = weights_dir / "detector.pt"
-        detector = _build(load_weights(detector_path), detector_path)
+        detector = build_network(load_weights(detector_path), detector_path)
         networks, centroids = {}, {}
         for obj_id, name in OBJECT_NAMES.items():
             path = weights_dir / f"pose_{name}.pt"
             payload = load_weights(path)
-            networks[obj_id] = _build(payload, path)
+            networks[obj_id] = build_network(payload, path)
             centroids[obj_id] = np.asarray(payload["leaf_centroids"], dtype=np.float64)
         return cls(detector, networks, centroids, config)
 

@@ -19,7 +19,8 @@ import cv2
 import numpy as np
 
 from hdlr.perception.depth_refinement import DepthRefinementConfig, Primitive, model_tree, refine_pose_with_depth
-from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, object_edges, refine_pose_with_edges
+from hdlr.perception.edge_models import object_edges
+from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, refine_pose_with_edges
 from hdlr.perception.pose_solver import PnpConfig, SquareCrop, correspondences_from_codes, solve_pnp
 from hdlr.perception.weights import WEIGHTS_DIR, build_network, load_weights
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hdlr.commands.campaign import campaign_table, make_cases
-from hdlr.commands.run import run_case
+from hdlr.experiments.positioning import run_case
 from hdlr.scenario import load_scenario
 
 SMALL = """
@@ -51,7 +51,8 @@ def test_end_to_end_oracle_case_succeeds(case):
 
 
 def test_plots_and_report(case, tmp_path):
-    from hdlr.commands.run import plot_case, write_report
+    from hdlr.experiments.plots import plot_case
+    from hdlr.experiments.report import write_report
 
     summary, logs = case
     files = plot_case(logs, summary, tmp_path)

@@ -1,0 +1,124 @@
+"""What an experiment records while it runs.
+
+Vector signals go through Drake's own loggers: a pose port is turned into [p; quaternion wxyz]
+by `PoseVector` and sampled by a `VectorLogSink` at a fixed period. The pose estimates are
+abstract and arrive at the perception rate, so they are recorded per image stamp by a callback
+that the `simulate` harness calls after each step (`EstimateRecorder`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import DiagramBuilder, OutputPort
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+
+from hdlr.diagrams.pipeline import Pipeline
+from hdlr.models.objects import PEG_OBJ_ID, SLAB_OBJ_ID
+from hdlr.systems.ground_truth import FramePoseProbe
+from hdlr.systems.pose_vector import PoseVector
+
+# Sampling of the logged poses of a positioning case (the estimates are logged per image).
+CASE_LOG_PERIOD_S = 0.1
+
+
+def add_pose_loggers(builder: DiagramBuilder, ports: dict[str, OutputPort], period: float
+                     ) -> dict[str, VectorLogSink]:
+    """A `VectorLogSink` per RigidTransform port, sampling [p; wxyz] every `period` s."""
+    loggers = {}
+    for name, port in ports.items():
+        vector = builder.AddNamedSystem(f"{name}_vector", PoseVector())
+        builder.Connect(port, vector.X_input)
+        loggers[name] = LogVectorOutput(vector.pose_output, builder, period)
+    return loggers
+
+
+def pose_from_vector(vector: np.ndarray) -> RigidTransform:
+    """[p; quaternion wxyz] (as `PoseVector` writes it) back to a RigidTransform."""
+    quaternion = np.asarray(vector[3:], dtype=float)
+    return RigidTransform(Quaternion(quaternion / np.linalg.norm(quaternion)), vector[:3])
+
+
+def read_vector_logs(loggers: dict[str, VectorLogSink], context) -> dict[str, np.ndarray]:
+    """Each logger's samples as an N×size array (rows in time), plus its sample times ``t``
+    (shared: the loggers of one experiment sample at one period)."""
+    logs = {name: logger.FindLog(context) for name, logger in loggers.items()}
+    data = {name: log.data().T for name, log in logs.items()}
+    data["t"] = next(iter(logs.values())).sample_times()
+    return data
+
+
+@dataclasses.dataclass
+class RunLogs:
+    """Signals of one positioning case. Poses sampled every CASE_LOG_PERIOD_S at times `t`;
+    estimates per image stamp: X_CO1, X_CO2 of the checked raw stream (with the checker's
+    reasons) and of the filtered stream (None where absent); camera views per montage label."""
+
+    t: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    X_BT_true: list = dataclasses.field(default_factory=list)
+    X_BT_measured: list = dataclasses.field(default_factory=list)
+    X_WO1_true: list = dataclasses.field(default_factory=list)
+    raw: dict = dataclasses.field(default_factory=dict)  # stamp -> (X_CO1, X_CO2, reasons)
+    filtered: dict = dataclasses.field(default_factory=dict)  # stamp -> (X_CO1, X_CO2)
+    images: dict = dataclasses.field(default_factory=dict)  # label -> (rgb, X_CO1, X_CO2)
+    X_O2Hk: RigidTransform = dataclasses.field(default_factory=RigidTransform)  # hole k
+    depth_offset: float = 0.0  # z_o (m)
+    K: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))  # pose camera intrinsics
+
+
+def add_case_loggers(builder: DiagramBuilder, pipeline: Pipeline) -> dict[str, VectorLogSink]:
+    """Pose loggers of a positioning case: X_BT_true, X_BT_measured (rigid kinematics of the
+    encoders) and the peg's true pose X_WO1_true."""
+    station = pipeline.vision.control.station
+    peg_probe = builder.AddNamedSystem("peg_ground_truth", FramePoseProbe(
+        station.plant.world_body().index(), RigidTransform(),
+        pipeline.vision.scene.peg_body.index(), RigidTransform()))
+    builder.Connect(station.plant.get_body_poses_output_port(), peg_probe.body_poses_input)
+    return add_pose_loggers(builder, {
+        "X_BT_true": station.tcp_probe.X_AF_output,
+        "X_BT_measured": pipeline.vision.control.forward_kinematics.X_BT_output,
+        "X_WO1_true": peg_probe.X_AF_output,
+    }, CASE_LOG_PERIOD_S)
+
+
+def read_case_poses(logs: RunLogs, loggers: dict[str, VectorLogSink], context) -> None:
+    """Fills the pose fields of `logs` from the case loggers."""
+    data = read_vector_logs(loggers, context)
+    logs.t = data["t"]
+    for name in ("X_BT_true", "X_BT_measured", "X_WO1_true"):
+        setattr(logs, name, [pose_from_vector(row) for row in data[name]])
+
+
+class EstimateRecorder:
+    """A per-step callback of `simulate` that records each new estimate set of the consistency
+    checker (raw, with the reasons) and of the GMA filter (filtered) once, by its image stamp."""
+
+    def __init__(self, pipeline: Pipeline, logs: RunLogs):
+        self.pipeline = pipeline
+        self.logs = logs
+
+    def __call__(self, context) -> None:
+        checker, gma = self.pipeline.checker, self.pipeline.gma
+        raw = checker.estimates_output.Eval(checker.GetMyContextFromRoot(context))
+        if raw.stamp == raw.stamp and raw.stamp not in self.logs.raw:  # NaN: nothing yet
+            e1, e2 = raw.get(PEG_OBJ_ID), raw.get(SLAB_OBJ_ID)
+            self.logs.raw[raw.stamp] = (e1.X_CO if e1.valid else None,
+                                        e2.X_CO if e2.valid else None, (e1.reason, e2.reason))
+        filtered = gma.estimates_output.Eval(gma.GetMyContextFromRoot(context))
+        if filtered.stamp == filtered.stamp and filtered.stamp not in self.logs.filtered:
+            e1, e2 = filtered.get(PEG_OBJ_ID), filtered.get(SLAB_OBJ_ID)
+            self.logs.filtered[filtered.stamp] = (e1.X_CO, e2.X_CO)
+
+
+def capture_view(pipeline: Pipeline, context, logs: RunLogs, label: str) -> None:
+    """Stores the pose camera's colour image with the latest accepted raw estimates (the
+    filtered ones lag a moving camera) under `label`, for the montage."""
+    camera, checker = pipeline.vision.camera, pipeline.checker
+    rgb = camera.color_image_output_port().Eval(
+        camera.GetMyContextFromRoot(context)).data[:, :, :3].copy()
+    raw = checker.estimates_output.Eval(checker.GetMyContextFromRoot(context))
+    e1, e2 = raw.get(PEG_OBJ_ID), raw.get(SLAB_OBJ_ID)
+    logs.images[label] = (rgb, e1.X_CO if e1.valid else None, e2.X_CO if e2.valid else None)

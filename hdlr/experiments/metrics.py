@@ -1,0 +1,166 @@
+"""How a positioning case is graded: the paper's image-based errors (its Tables 1–3) and the
+errors only a simulation can measure against the true poses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hdlr import vision_control as vc
+from hdlr.diagrams.pipeline import Pipeline
+from hdlr.experiments.loggers import RunLogs
+from hdlr.models.objects import PegGeometry, hole_diameters
+from hdlr.scenario import Scenario
+
+LAST_S = 5.0  # the paper averages its tables over the last 5 s
+
+
+def error_series(logs: RunLogs, which: str = "filtered"):
+    """Per image stamp: times, |Euler XYZ| of R_Δ (deg), eq:psm4 error in C (m)."""
+    series = logs.filtered if which == "filtered" else logs.raw
+    times, euler, p_C = [], [], []
+    for stamp in sorted(series):
+        X1, X2 = series[stamp][:2]
+        if X1 is None or X2 is None:
+            continue
+        times.append(stamp)
+        euler.append(vc.euler_xyz_abs_deg(vc.rotation_difference(X1.rotation(), X2.rotation())))
+        p_C.append(vc.position_error_C(X1, X2, logs.X_O2Hk, logs.depth_offset))
+    return np.array(times), np.array(euler).reshape(-1, 3), np.array(p_C).reshape(-1, 3)
+
+
+def true_poses(pipeline: Pipeline, context):
+    """(X_WO1, X_WO2): the true poses of the peg and the slab (evaluation only)."""
+    plant = pipeline.vision.control.station.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+    return (plant.EvalBodyPoseInWorld(plant_context, pipeline.vision.scene.peg_body),
+            plant.EvalBodyPoseInWorld(plant_context, pipeline.vision.scene.slab_body))
+
+
+def rejected_estimates(logs: RunLogs) -> int:
+    """How many per-object estimates the consistency checker rejected."""
+    return sum(1 for _, _, reasons in logs.raw.values() for r in reasons
+               if r.startswith("rejected"))
+
+
+def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wall: float
+              ) -> dict:
+    """The summary.json of a case simulated to the time in `context` (`wall` s of wall time)."""
+    sim_time = context.get_time()
+    sequencer, trajectory = pipeline.sequencer, pipeline.vision.control.trajectory
+    status = sequencer.status_output.Eval(sequencer.GetMyContextFromRoot(context))
+    goal_status = trajectory.goal_status_output.Eval(trajectory.GetMyContextFromRoot(context))
+    last = logs.t >= sim_time - LAST_S - 1e-9
+    times, euler, p_C = error_series(logs)
+    recent = times >= times[-1] - LAST_S if len(times) else np.zeros(0, bool)
+    X_WO1_final, X_WO2 = true_poses(pipeline, context)
+    depth_offset = scenario.sequencer.depth_offset
+
+    def tip_error(X_WO1):  # (lateral, depth) of the peg tip in the hole frame
+        return vc.true_tip_error_in_hole(X_WO1, X_WO2, pipeline.X_O2Hk, depth_offset)[:2]
+
+    true_tip = np.array([tip_error(X) for X in logs.X_WO1_true]).reshape(-1, 2)
+    lateral, depth = true_tip[:, 0], true_tip[:, 1]
+    axis_true = np.array([math.degrees(math.acos(np.clip(
+        X.rotation().matrix()[:, 2] @ X_WO2.rotation().matrix()[:, 2], -1, 1)))
+        for X in logs.X_WO1_true])
+    final_lateral, final_depth = tip_error(X_WO1_final)
+    final_axis = math.degrees(math.acos(np.clip(
+        X_WO1_final.rotation().matrix()[:, 2] @ X_WO2.rotation().matrix()[:, 2], -1, 1)))
+    k = scenario.sequencer.hole_index
+    clearance = (hole_diameters()[k] - PegGeometry().diameter) / 2
+
+    phases = {}
+    starts, ends = dict(status.phase_start), dict(status.phase_end)
+    for phase in ("orientation", "calibration", "position"):
+        if phase in starts:
+            end = ends.get(phase, sim_time)
+            phases[phase] = {"commands": status.count(phase), "start_s": starts[phase],
+                             "end_s": end, "duration_s": end - starts[phase],
+                             "command_times_s": [c[1] for c in status.command_times
+                                                 if c[0] == phase]}
+
+    calibration = calibration_summary(status.calibration, logs, starts.get("calibration"))
+    unsafe = status.unsafe_refused + goal_status.rejected
+    success = (status.phase == "done" and final_lateral < clearance
+               and abs(final_depth) <= scenario.case.max_depth_error and unsafe == 0)
+    source = pipeline.estimator.label
+    raw_times, _, raw_p = error_series(logs, "raw")
+    gma_delay = vc.gma_delay(scenario.gma.weight, scenario.perception.period_s)
+    common = np.intersect1d(raw_times, times)
+    if len(common) > 8:
+        raw_z = raw_p[np.searchsorted(raw_times, common), 2]
+        filt_z = p_C[np.searchsorted(times, common), 2]
+        gma_delay["measured_lag_s"] = vc.measured_lag_s(common, raw_z, filt_z)
+    odometry = scenario.perception.odometry
+    return {
+        "estimator": source,
+        "estimator_note": ("ORACLE: ground truth + configured noise, not a perception result"
+                           if source == "oracle" else "trained networks"),
+        "odometry": odometry,
+        "odometry_note": ("ORACLE: true camera pose + noise, not visual odometry"
+                          if odometry == "oracle" else "visual odometry"),
+        "scenario_seed": scenario.random_seed,
+        "hole_index": k,
+        "hole_radial_clearance_mm": 1e3 * clearance,
+        "depth_offset_mm": 1e3 * depth_offset,
+        "slab_p_WO2": list(scenario.scene.objects.p_WO2),
+        "initial_joint_angles_deg": list(scenario.crane.initial_joint_angles_deg),
+        "phase": status.phase,
+        "reason": status.reason,
+        "converged": status.converged,
+        "success": bool(success),
+        "unsafe_commands": int(unsafe),
+        "goals_accepted": goal_status.accepted,
+        "goals_rejected": goal_status.rejected,
+        "rejected_estimates": int(rejected_estimates(logs)),
+        "phases": phases,
+        # Table 1: |Euler XYZ| of R_Δ (eq:rotdiff), the reference against the current TCP
+        # orientation, mean over the last 5 s; Z is the peg's symmetry axis.
+        "table1_orientation_error_deg": _mean(euler[recent]) if len(times) else [math.nan] * 3,
+        "true_orientation_error_deg": float(axis_true[last].mean()),
+        "true_orientation_error_final_deg": float(final_axis),
+        "table2_calibration": calibration,
+        # Table 3: |eq:psm4 error| in the camera frame, mean over the last 5 s.
+        "table3_position_error_mm": _mean(1e3 * np.abs(p_C[recent])) if len(times)
+        else [math.nan] * 3,
+        "true_lateral_error_mm": float(1e3 * lateral[last].mean()),
+        "true_depth_error_mm": float(1e3 * depth[last].mean()),
+        "true_lateral_error_final_mm": 1e3 * float(final_lateral),
+        "true_depth_error_final_mm": 1e3 * float(final_depth),
+        "gma": gma_delay,
+        "sim_time_s": sim_time,
+        "wall_time_s": wall,
+    }
+
+
+def calibration_summary(result, logs: RunLogs, start_time) -> dict:
+    """Table 2 of the case's calibration and its camera rotation errors against the kinematic
+    and the true camera pose at the start of the calibration path."""
+    if result is None:
+        return {"success": False, "failure_reason": "no calibration"}
+    out = {
+        "method": result.method,
+        "success": bool(result.success),
+        "failure_reason": result.failure_reason,
+        "residual_mean_abs_mm": list(1e3 * np.asarray(result.residual_mean_abs, float)),
+        "residual_max_abs_mm": list(1e3 * np.asarray(result.residual_max_abs, float)),
+        "matching_time_ms": float(result.matching_time_ms),
+    }
+    if start_time is not None:
+        i = min(int(np.searchsorted(logs.t, start_time)), len(logs.t) - 1)
+        R_true = logs.X_BT_true[i].rotation()  # the camera is the tcp frame: R_BC = R_BT_true
+        # Against the kinematic camera pose (what the matching recovers: the rotation eq:psm5
+        # needs, hdlr.calibration.matching.kinematic_camera_pose) and against the true camera
+        # pose, which differs by the boom's bending rotation.
+        out["camera_rotation_error_deg"] = vc.rotation_angle_deg(
+            result.R_BC, logs.X_BT_measured[i].rotation())
+        out["true_camera_rotation_error_deg"] = vc.rotation_angle_deg(result.R_BC, R_true)
+        out["bending_rotation_deg"] = vc.rotation_angle_deg(
+            logs.X_BT_measured[i].rotation(), R_true)
+    return out
+
+
+def _mean(rows: np.ndarray) -> list:
+    return [float(v) for v in np.asarray(rows).mean(axis=0)] if len(rows) else [math.nan] * 3

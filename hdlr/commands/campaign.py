@@ -63,7 +63,7 @@ def make_cases(base: Scenario, n: int, seed: int) -> list[Scenario]:
 def run_one(args) -> dict:
     """One case in a worker (process or Ray task): its summary, or its error."""
     index, scenario = args
-    from hdlr.commands.run import run_case
+    from hdlr.experiments.positioning import run_case
 
     start = time.perf_counter()
     try:

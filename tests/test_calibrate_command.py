@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from hdlr.cli import main
-from hdlr.commands.calibrate import plot_calibration, run_calibration
+from hdlr.experiments.calibration import run_calibration
+from hdlr.experiments.plots import plot_calibration
 from hdlr.scenario import load_scenario
 
 # Small settings: a 320x240 odometry stream at 15 Hz and a 3 cm + 10 cm path at the

@@ -3,9 +3,9 @@ import json
 import pytest
 
 from hdlr.cli import main
-from hdlr.commands.move import run_move
-from hdlr.scenario import load_scenario
+from hdlr.experiments.move import run_move
 from hdlr.kinematics import GoalRejected
+from hdlr.scenario import load_scenario
 
 
 def _short(scenario):

@@ -14,17 +14,20 @@ import tempfile
 import time
 from pathlib import Path
 
-from hdlr.perception.dataset import DatasetConfig, render_chunk
+from hdlr.experiments.dataset import render_chunk
+from hdlr.perception.dataset_config import DatasetConfig
 
 
 def measure(width: int, height: int, images: int, seed: int = 0) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        render_chunk(DatasetConfig(images=2, seed=seed + 1, width=width, height=height, images_per_chunk=2), 0, Path(tmp) / "warm")
+        warm_up = DatasetConfig(images=2, seed=seed + 1, width=width, height=height, images_per_chunk=2)
+        render_chunk(warm_up, 0, Path(tmp) / "warm")
         config = DatasetConfig(images=images, seed=seed, width=width, height=height, images_per_chunk=images)
         start = time.perf_counter()
         render_chunk(config, 0, Path(tmp) / "chunk")
         seconds = time.perf_counter() - start
-    return {"width": width, "height": height, "images": images, "seconds": seconds, "images_per_second": images / seconds}
+    return {"width": width, "height": height, "images": images, "seconds": seconds,
+            "images_per_second": images / seconds}
 
 
 def main():

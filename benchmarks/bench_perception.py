@@ -132,7 +132,8 @@ def measure(samples, threads: int, repeats: int, methods, timer: StageTimer) -> 
 def load_samples(args) -> list:
     if args.dataset:
         return list(itertools.islice(bop.iter_samples(Path(args.dataset), load_masks=False), args.images))
-    from hdlr.perception.dataset import DatasetConfig, generate_dataset
+    from hdlr.experiments.dataset import generate_dataset
+    from hdlr.perception.dataset_config import DatasetConfig
 
     with tempfile.TemporaryDirectory() as tmp:
         generate_dataset(DatasetConfig(images=args.images, seed=99, images_per_chunk=args.images), Path(tmp) / "ds",

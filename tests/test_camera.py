@@ -1,4 +1,4 @@
-"""The RgbdSensor sees the world through the configured pinhole; depth noise behaves as specified."""
+"""The RgbdSensor sees the world through the configured pinhole."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
-from hdlr.diagrams.camera import add_rgbd_sensor, apply_depth_noise
+from hdlr.diagrams.camera import add_rgbd_sensor
 from hdlr.diagrams.scene import add_renderer
 from hdlr.scenario.vision import (
     CameraConfig, SceneConfig, camera_config_for_size, odometry_camera, pose_estimation_camera)
@@ -68,23 +68,3 @@ def test_sensor_projects_through_the_configured_intrinsics():
     # Sphere radius 0.03 at 1.5 m -> about f * r / z pixels in radius.
     radius = np.sqrt(len(u) / np.pi)
     assert radius == pytest.approx(config.fx * 0.03 / np.linalg.norm(p_CS) * (np.linalg.norm(p_CS) / p_CS[2]), rel=0.1)
-
-
-def test_depth_noise_grows_with_distance_and_is_seeded():
-    config = CameraConfig(depth_noise_std_at_1m=0.002, depth_dropout_fraction=0.01)
-    depth = np.full((200, 200), 1.0, dtype=np.float32)
-    depth[:, 100:] = 3.0
-    depth[0, 0] = np.inf
-    depth[0, 1] = 0.0
-    before = depth.copy()
-    noisy = apply_depth_noise(depth, config, np.random.default_rng(4))
-    np.testing.assert_array_equal(depth, before)
-    assert noisy[0, 0] == 0.0 and noisy[0, 1] == 0.0
-    near, far = noisy[1:, :100], noisy[1:, 100:]
-    assert np.mean(near == 0) == pytest.approx(0.01, abs=0.004)
-    assert np.std(near[near > 0]) == pytest.approx(0.002, rel=0.05)
-    assert np.std(far[far > 0]) == pytest.approx(0.002 * 9, rel=0.05)
-    assert abs(np.mean(far[far > 0]) - 3.0) < 0.002
-    np.testing.assert_array_equal(noisy, apply_depth_noise(depth, config, np.random.default_rng(4)))
-    # Values beyond the range become invalid.
-    assert np.all(apply_depth_noise(np.full((4, 4), 7.0), config, np.random.default_rng(0)) == 0)

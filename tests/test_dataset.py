@@ -1,15 +1,17 @@
-"""The generator writes a consistent, reproducible, resumable BOP dataset."""
+"""The generator (hdlr.experiments.dataset) writes a consistent, reproducible, resumable BOP dataset."""
 
+import hashlib
 import json
 import os
-import shutil
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from hdlr.experiments import dataset
+from hdlr.experiments.dataset import DONE_MARKER, dataset_checksums, generate_dataset
 from hdlr.perception import bop
-from hdlr.perception.dataset import DONE_MARKER, DatasetConfig, dataset_checksums, generate_dataset
+from hdlr.perception.dataset_config import DatasetConfig
 
 # Small images and no occluders other than the two objects, so the test can predict
 # every visible mask from the models alone.
@@ -65,7 +67,8 @@ def test_gt_poses_reproject_onto_visible_masks(small_dataset):
     models = {obj_id: bop.load_model(small_dataset, obj_id) for obj_id in (1, 2)}
     checked, ious = 0, []
     for s in bop.iter_samples(small_dataset):
-        silhouettes = [bop.project_model_mask(*models[o], R, t, s.K, 320, 180) for o, R, t in zip(s.obj_ids, s.R_m2c, s.t_m2c_mm)]
+        silhouettes = [bop.project_model_mask(*models[o], R, t, s.K, 320, 180)
+                       for o, R, t in zip(s.obj_ids, s.R_m2c, s.t_m2c_mm)]
         # The generator keeps the peg on the camera's side of the slab's front face (z_O2 < 0), so
         # along every ray the peg comes first; in approach views the slab's near edge may still be
         # closer to the camera than the peg tip.
@@ -97,9 +100,24 @@ def test_same_seed_same_dataset_any_worker_count(small_dataset, tmp_path):
     assert dataset_checksums(other)["train_pbr/000000/scene_gt.json"] != first["train_pbr/000000/scene_gt.json"]
 
 
-def test_resume_keeps_finished_chunks_and_retries_failures(tmp_path):
+def _failing(monkeypatch, chunks, times):
+    """render_chunk fails for `chunks` on their first `times` tries (in this process: workers=1)."""
+    original, tries = dataset.render_chunk, {}
+
+    def render_chunk(config, chunk_index, chunk_dir):
+        tries[chunk_index] = tries.get(chunk_index, 0) + 1
+        if chunk_index in chunks and tries[chunk_index] <= times:
+            raise RuntimeError(f"chunk {chunk_index}: failure requested by the test")
+        return original(config, chunk_index, chunk_dir)
+
+    monkeypatch.setattr(dataset, "render_chunk", render_chunk)
+
+
+def test_resume_keeps_finished_chunks_and_retries_failures(tmp_path, monkeypatch):
     out = tmp_path / "ds"
-    report = generate_dataset(TINY, out, workers=1, progress=False, fail_chunks_once=(1,))
+    with monkeypatch.context() as patch:
+        _failing(patch, chunks=(1,), times=1)
+        report = generate_dataset(TINY, out, workers=1, progress=False)
     assert report.chunks_retried == [1] and not report.chunks_failed and report.chunks_rendered == [0, 1]
     reference = dataset_checksums(out)
     # Interrupt: chunk 1 never finished (no marker), a partial folder is left behind.
@@ -116,15 +134,18 @@ def test_resume_keeps_finished_chunks_and_retries_failures(tmp_path):
     assert dataset_checksums(out) == reference
     assert not (out / "train_pbr" / ".000002.partial").exists()
     # A chunk that keeps failing is reported, not hidden.
-    report = generate_dataset(TINY, out, workers=1, progress=False, overwrite=True, retries=0, fail_chunks_once=(0,))
-    assert list(report.chunks_failed) == [0] and report.chunks_rendered == [1]
+    _failing(monkeypatch, chunks=(0,), times=1)
+    report = generate_dataset(TINY, out, workers=1, progress=False, overwrite=True, retries=0)
+    assert report.chunks_failed == {0: "RuntimeError: chunk 0: failure requested by the test"}
+    assert report.chunks_rendered == [1] and not (out / "train_pbr" / "000000").exists()
 
 
 @pytest.mark.parametrize("bad, message", [
     (dict(images=0), "images"),
     (dict(slab_distance_min=2.0, slab_distance_max=1.0), "slab_distance"),
     (dict(slab_distance_min=0.3, slab_distance_max=0.4), "pierce"),
-    (dict(view_angle_max_deg=1.0, slab_yaw_max_deg=60.0, view_azimuth_max_deg=60.0, slab_tilt_max_deg=20.0), "constraints"),
+    (dict(view_angle_max_deg=1.0, slab_yaw_max_deg=60.0, view_azimuth_max_deg=60.0, slab_tilt_max_deg=20.0),
+     "constraints"),
     (dict(width=8), "small"),
 ])
 def test_impossible_settings_are_refused(tmp_path, bad, message):
@@ -140,85 +161,33 @@ def test_foreign_folder_is_never_deleted(tmp_path):
 
 
 def test_command_line(tmp_path, capsys):
-    from hdlr.commands import dataset as command
+    from hdlr.cli import main
 
     out = tmp_path / "cli"
-    args = ["--out", str(out), "--images", "2", "--seed", "5", "--width", "96", "--height", "64",
+    args = ["dataset", "--out", str(out), "--images", "2", "--seed", "5", "--width", "96", "--height", "64",
             "--images-per-chunk", "2", "--workers", "1", "--no-progress"]
-    assert command.main(args) == 0
+    assert main(args) == 0
     assert "1 rendered" in capsys.readouterr().out
-    assert command.main(args) == 2  # non-empty folder without --resume / --overwrite
+    assert main(args) == 2  # non-empty folder without --resume / --overwrite
     assert "not empty" in capsys.readouterr().err
-    assert command.main(args + ["--resume"]) == 0
+    assert main(args + ["--resume"]) == 0
 
 
 def test_ray_tasks_give_the_same_dataset(tmp_path):
-    import ray  # a dependency of hdlr: the suite runs the Ray path for real
+    """Chunks as Ray tasks on an existing cluster (a local head bound to 127.0.0.1 only)."""
+    from ray_loopback import loopback_ray_cluster
+
     local = tmp_path / "local"
     generate_dataset(TINY, local, workers=1, progress=False)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        report = generate_dataset(TINY, tmp_path / "ray", ray_address="local", progress=False)
-    finally:
-        ray.shutdown()
+    with loopback_ray_cluster() as address:
+        report = generate_dataset(TINY, tmp_path / "ray", ray_address=address, progress=False)
     assert report.chunks_rendered == [0, 1]
     assert dataset_checksums(tmp_path / "ray") == dataset_checksums(local)
-
-
-def test_approach_views_put_the_slab_right_behind_the_peg_tip():
-    """Approach views (as while aligning positions): the peg tip stands off a hole along the
-    slab normal, the slab upright in the room; free views keep the slab beyond the peg."""
-    from hdlr.scenario.vision import camera_config_for_size
-    from hdlr.models.objects import PEG_OBJ_ID, SLAB_OBJ_ID, hole_frames
-    from hdlr.perception.dataset import sample_poses
-
-    from hdlr.models.objects import BOP_MODELS_DIR
-
-    config = DatasetConfig(approach_probability=1.0)
-    camera = camera_config_for_size(640, 480)
-    peg, slab = (bop.load_ply(BOP_MODELS_DIR / f"obj_{k:06d}.ply")[0] / 1000.0
-                 for k in (PEG_OBJ_ID, SLAB_OBJ_ID))
-    holes = [X.translation() for X in hole_frames()]
-    generator = np.random.default_rng(3)
-    for _ in range(30):
-        X_WC, X_WO2, X_CO1 = sample_poses(config, camera, generator, peg, slab)
-        X_O2O1 = (X_WC.inverse() @ X_WO2).inverse() @ X_CO1
-        tip = X_O2O1.translation()
-        assert -config.approach_standoff_max - 0.01 <= tip[2] <= -config.approach_standoff_min + 0.003
-        lateral = min(np.linalg.norm(tip[:2] - h[:2]) for h in holes)
-        assert lateral <= np.sqrt(2) * config.approach_lateral_max + 0.03
-        axis = X_O2O1.rotation().matrix()[:, 2]
-        assert np.degrees(np.arccos(np.clip(axis[2], -1, 1))) <= 1.5 * config.approach_tilt_max_deg + 1
-        up = -X_WO2.rotation().matrix()[:, 1]  # the slab's up axis in the room
-        assert up[2] > np.cos(np.radians(config.slab_tilt_max_deg * 1.5))
-
-
-def test_fast_mask_and_depth_helpers_match_bop():
-    """The generator's faster silhouette and depth encoding give bop's results exactly."""
-    from hdlr.perception.dataset import _encode_depth, _rasterize_model
-    from hdlr.models.objects import BOP_MODELS_DIR
-    from pydrake.math import RollPitchYaw
-
-    K = np.array([[384.0, 0, 319.5], [0, 384.0, 239.5], [0, 0, 1]])
-    generator = np.random.default_rng(0)
-    for obj_id in (1, 2):
-        vertices, faces = bop.load_ply(BOP_MODELS_DIR / f"obj_{obj_id:06d}.ply")
-        for _ in range(6):  # inside, partly outside and beyond the image
-            R = RollPitchYaw(*generator.uniform(-np.pi, np.pi, 3)).ToRotationMatrix().matrix()
-            t = np.array([*generator.uniform(-400, 400, 2), generator.uniform(400, 1500)])
-            expected, x0, y0 = bop.rasterize_model(vertices, faces, R, t, K, 640, 480, 640)
-            crop, u0, v0 = _rasterize_model(vertices, faces, R, t, K, 640, 480, 640)
-            assert (u0, v0) == (x0, y0) and crop.shape == expected.shape and np.array_equal(crop, expected)
-    depth = generator.uniform(-1.0, 8.0, (48, 64)).astype(np.float32)
-    depth[:4] = np.inf
-    depth[4:8] = np.nan
-    depth[8:10] = 1e-6
-    np.testing.assert_array_equal(_encode_depth(depth, 0.1), bop.encode_depth(depth, 0.1))
+    with pytest.raises(ValueError, match="existing Ray cluster"):
+        generate_dataset(TINY, tmp_path / "refused", ray_address="local", progress=False)
 
 
 def test_a_failed_write_fails_the_chunk_without_a_marker(tmp_path, monkeypatch):
-    from hdlr.perception import dataset
-
     original = dataset._annotate_and_write
 
     def failing(config, camera, models, chunk_dir, frame):
@@ -230,3 +199,25 @@ def test_a_failed_write_fails_the_chunk_without_a_marker(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         dataset.render_chunk(replace(TINY, images=3, images_per_chunk=3), 0, tmp_path / "chunk")
     assert not (tmp_path / "chunk" / DONE_MARKER).exists()
+
+
+# sha256 of the sorted `dataset_checksums` of two small datasets, made by the generator before
+# it was split into perception / diagrams / experiments (issue 10); the split must not change a
+# byte. MIXED has approach views too. The pixels depend on the renderer (Drake's VTK on Mesa's
+# llvmpipe here): after a renderer upgrade, regenerate them and say so in the commit.
+MIXED = DatasetConfig(images=6, seed=7, width=160, height=120, images_per_chunk=3, images_per_setting=3,
+                      approach_probability=0.5)
+PINNED = {
+    "tiny": ("e4e964c4600a7ee376a64930b8daee2e6152f6ededd94e2e4b97def027a0c171", TINY),
+    "mixed": ("f4e43dc3e990c67003ba6f35e34c2218a34cd33090dd98234a70a661096bd4fe", MIXED),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PINNED))
+def test_output_is_byte_identical_to_the_pinned_hashes(tmp_path, name):
+    expected, config = PINNED[name]
+    generate_dataset(config, tmp_path / name, workers=1, progress=False)
+    checksums = dataset_checksums(tmp_path / name)
+    # Per chunk its three JSON files; per image rgb, depth and two masks of each object.
+    assert len(checksums) == 3 * len(config.chunk_sizes()) + 6 * config.images
+    assert hashlib.sha256(json.dumps(checksums, sort_keys=True).encode()).hexdigest() == expected

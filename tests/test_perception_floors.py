@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from hdlr.scenario.vision import pose_estimation_camera
-from hdlr.perception.dataset import DatasetConfig, generate_dataset
+from hdlr.experiments.dataset import generate_dataset
+from hdlr.perception.dataset_config import DatasetConfig
 from hdlr.perception.estimator import EstimatorConfig, PoseEstimatorPipeline
-from hdlr.perception.weights import WEIGHTS_DIR, WeightsError
 from hdlr.perception.evaluation import evaluate_pipeline
+from hdlr.perception.weights import WEIGHTS_DIR, WeightsError
+from hdlr.scenario.vision import pose_estimation_camera
 
 torch.set_num_threads(1)
 FRESH_SEED = 424242  # training used seed 0, the reported evaluation seed 1000

@@ -8,8 +8,9 @@ from pydrake.systems.framework import DiagramBuilder
 
 from hdlr.diagrams.camera import add_rgbd_sensor
 from hdlr.diagrams.scene import add_scene, nominal_peg_mount, sample_peg_mount
+from hdlr.perception.dataset_config import DatasetConfig
+from hdlr.perception.pose_sampling import X_FC
 from hdlr.scenario.vision import ObjectsConfig, SceneConfig, camera_config_for_size
-from hdlr.perception.dataset import DatasetConfig, X_FC
 
 
 def test_mount_offset_is_seeded_and_small():

@@ -6,7 +6,8 @@ import json
 import pytest
 
 from hdlr.cli import main
-from hdlr.perception.dataset import DatasetConfig, generate_dataset
+from hdlr.experiments.dataset import generate_dataset
+from hdlr.perception.dataset_config import DatasetConfig
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""`hdlr dataset`: render a BOP-format synthetic training set."""
+"""`hdlr dataset`: render a BOP-format synthetic training set (hdlr.experiments.dataset)."""
 
 import argparse
 import sys
@@ -15,11 +15,13 @@ def register(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed: the same seed gives the same dataset")
     parser.add_argument("--workers", type=int, default=None, help="parallel local processes (default: CPUs, at most 4)")
     parser.add_argument("--ray-address", default=None,
-                        help="run chunks as Ray tasks on this cluster ('auto', 'ray://host:10001', or 'local')")
+                        help="run chunks as Ray tasks on this existing cluster ('host:port', 'ray://host:10001' "
+                             "or 'auto'); --out must be storage every node can write")
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--resume", action="store_true", help="keep finished chunks of an interrupted run")
     group.add_argument("--overwrite", action="store_true", help="delete an existing dataset in --out first")
-    parser.add_argument("--width", type=int, default=1280, help="image width (1280x720 and 640x480 are the camera's streams)")
+    parser.add_argument("--width", type=int, default=1280,
+                        help="image width (1280x720 and 640x480 are the camera's streams)")
     parser.add_argument("--height", type=int, default=720, help="image height")
     parser.add_argument("--images-per-chunk", type=int, default=50, help="images per scene folder / task")
     parser.add_argument("--retries", type=int, default=1, help="times a failed chunk is tried again")
@@ -32,20 +34,16 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from hdlr.perception.dataset import DatasetConfig, generate_dataset
+    from hdlr.experiments.dataset import generate_dataset
+    from hdlr.perception.dataset_config import DatasetConfig
 
-    config = DatasetConfig(
-        images=args.images, seed=args.seed, width=args.width, height=args.height,
-        images_per_chunk=args.images_per_chunk,
-    )
+    config = DatasetConfig(images=args.images, seed=args.seed, width=args.width, height=args.height,
+                           images_per_chunk=args.images_per_chunk)
     if args.approach_probability is not None:
         config.approach_probability = args.approach_probability
-    if args.retries < 0:
-        raise ValueError("--retries must be >= 0")
-    report = generate_dataset(
-        config, args.out, workers=args.workers, ray_address=args.ray_address, resume=args.resume,
-        overwrite=args.overwrite, retries=args.retries, progress=not args.no_progress,
-    )
+    report = generate_dataset(config, args.out, workers=args.workers, ray_address=args.ray_address,
+                              resume=args.resume, overwrite=args.overwrite, retries=args.retries,
+                              progress=not args.no_progress)
     rendered = sum(config.chunk_sizes()[i] for i in report.chunks_rendered)
     print(
         f"dataset: {args.out}: {report.chunks_total} chunks, {len(report.chunks_kept)} kept, "
@@ -58,19 +56,3 @@ def run(args) -> int:
         print("dataset: run again with --resume to render the failed chunks", file=sys.stderr)
         return 1
     return 0
-
-
-def main(argv=None) -> int:
-    """Stand-alone entry (the `hdlr` CLI calls `register` instead)."""
-    parser = argparse.ArgumentParser(prog="hdlr")
-    register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["dataset", *(argv if argv is not None else sys.argv[1:])])
-    try:
-        return args.func(args)
-    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as error:
-        print(f"hdlr dataset: error: {error}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

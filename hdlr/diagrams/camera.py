@@ -1,4 +1,5 @@
-"""The eye-in-hand RGB-D camera: intrinsics, the Drake RgbdSensor, depth noise.
+"""The eye-in-hand RGB-D camera: intrinsics and the Drake RgbdSensor (the dataset's depth noise
+is hdlr.perception.dataset_noise).
 
 Camera values (LIPSedge AE470-like). The AE470 is an active-stereo IR camera on
 the Intel RealSense D4 vision processor with a D455-class module: a
@@ -18,8 +19,6 @@ published); a real unit's calibration replaces them in the scenario YAML.
 Frames: the camera frame C follows Drake's convention (+z optical axis, +x
 right, +y down). On the crane C is the tool centre point frame `tcp`.
 """
-
-import numpy as np
 
 from hdlr.scenario.vision import CameraConfig
 
@@ -64,23 +63,3 @@ def add_rgbd_sensor(builder, scene_graph, parent_frame_id, X_PC, config: CameraC
     sensor.set_name(name)
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
     return sensor
-
-
-def apply_depth_noise(depth_m: np.ndarray, config: CameraConfig, generator: np.random.Generator) -> np.ndarray:
-    """Stereo-like noise on a depth image in metres; invalid pixels (0, inf, nan) stay invalid as 0.
-
-    Each valid pixel gets zero-mean Gaussian noise with std
-    depth_noise_std_at_1m * z^2, a fraction depth_dropout_fraction of valid
-    pixels is dropped to 0, and values outside [depth_min, depth_max] become 0.
-    Returns a new float32 array; the input is not modified.
-    """
-    depth = np.array(depth_m, dtype=np.float32, copy=True)
-    valid = np.isfinite(depth) & (depth > 0)
-    depth[~valid] = 0.0
-    z = depth[valid]
-    z = z + generator.standard_normal(z.shape, dtype=np.float32) * config.depth_noise_std_at_1m * z**2
-    if config.depth_dropout_fraction > 0:
-        z[generator.random(z.shape) < config.depth_dropout_fraction] = 0.0
-    z[(z < config.depth_min) | (z > config.depth_max)] = 0.0
-    depth[valid] = z
-    return depth

@@ -49,41 +49,52 @@ def gt_entry(obj_id: int, R_CM: np.ndarray, p_CM_m: np.ndarray) -> dict:
 
 def encode_depth(depth_m: np.ndarray, depth_scale: float) -> np.ndarray:
     """Metres -> uint16 BOP depth (invalid, inf, nan and unrepresentable values -> 0)."""
-    depth = np.asarray(depth_m, dtype=np.float64)
-    value = np.where(np.isfinite(depth) & (depth > 0), np.round(depth * 1000.0 / depth_scale), 0.0)
-    value[value > np.iinfo(np.uint16).max] = 0
+    # In place on one float64 copy: about 40 % of the time of the np.where formulation
+    # (tests/test_bop.py keeps that one as the reference it must equal).
+    value = np.array(depth_m, dtype=np.float64)
+    value *= 1000.0
+    value /= depth_scale
+    np.round(value, out=value)
+    invalid = ~np.isfinite(value)
+    invalid |= value <= 0
+    invalid |= value > np.iinfo(np.uint16).max
+    value[invalid] = 0
     return value.astype(np.uint16)
+
+
+# PNG row filtering is most of the cost of writing an uncompressed PNG and buys nothing without
+# compression. Noisy 16-bit depth barely compresses (zlib took ~30 ms of a ~180 ms image), and
+# textures are temporary files that Drake reads once: both are stored uncompressed.
+PNG_UNCOMPRESSED = [cv2.IMWRITE_PNG_COMPRESSION, 0, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+# 1-bit masks: about 4x faster to write than 8-bit; they read back as 0 / 255.
+PNG_BILEVEL = [cv2.IMWRITE_PNG_BILEVEL, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+
+
+def write_image(path: Path, image: np.ndarray, params) -> None:
+    """cv2.imwrite that raises when the file could not be written (cv2 only returns False)."""
+    if not cv2.imwrite(str(path), image, params):
+        raise OSError(f"could not write image {path}")
 
 
 def write_depth(path: Path, depth_m: np.ndarray, depth_scale: float) -> np.ndarray:
     """Writes the uint16 PNG and returns the stored values."""
     values = encode_depth(depth_m, depth_scale)
-    # Noisy 16-bit depth barely compresses, and zlib took ~30 ms of a ~180 ms image: store it.
-    _imwrite(path, values, [cv2.IMWRITE_PNG_COMPRESSION, 0])
+    write_image(path, values, PNG_UNCOMPRESSED)
     return values
 
 
 def write_mask(path: Path, mask: np.ndarray) -> None:
-    # 1-bit PNG: about 4x faster to write than 8-bit; reads back as 0 / 255.
-    _imwrite(path, np.asarray(mask, dtype=np.uint8) * 255, [cv2.IMWRITE_PNG_BILEVEL, 1])
+    write_image(path, np.asarray(mask, dtype=bool).view(np.uint8) * np.uint8(255), PNG_BILEVEL)
 
 
 def write_rgb(path: Path, rgb: np.ndarray, jpeg_quality: int = 95) -> None:
-    _imwrite(path, cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
-
-
-def _imwrite(path, image, params):
-    if not cv2.imwrite(str(path), image, params):
-        raise OSError(f"could not write image {path}")
+    bgr = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
+    write_image(path, bgr, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
 
 
 def mask_bbox(mask: np.ndarray) -> list[int]:
     """[x, y, width, height] of a boolean mask; [-1, -1, -1, -1] when empty (BOP)."""
     return crop_bbox(np.asarray(mask, dtype=bool), 0, 0)
-
-
-def write_ply_copy(src: Path, dst: Path) -> None:
-    dst.write_bytes(Path(src).read_bytes())
 
 
 # ---------------------------------------------------------------- reading
@@ -297,6 +308,9 @@ def rasterize_model(vertices_mm, faces, R_m2c, t_m2c_mm, K, width, height, pad=0
     supersample sub-pixels are covered (close to a renderer's pixel-centre test).
     Vertices must lie in front of the camera.
     """
+    s = int(supersample)
+    if not 1 <= s <= 15:
+        raise ValueError(f"supersample must be in 1..15 (s * s sub-pixels count in a uint8), got {supersample}")
     p_C = np.asarray(vertices_mm, dtype=np.float64) @ np.asarray(R_m2c).T + np.asarray(t_m2c_mm).reshape(1, 3)
     if np.any(p_C[:, 2] <= 0):
         raise ValueError("model vertices behind the camera")
@@ -308,7 +322,6 @@ def rasterize_model(vertices_mm, faces, R_m2c, t_m2c_mm, K, width, height, pad=0
     y1 = int(np.clip(np.ceil(uv[:, 1].max()) + 1, -pad, height + pad))
     if x1 <= x0 or y1 <= y0:
         return np.zeros((0, 0), dtype=bool), 0, 0
-    s = int(supersample)
     # Crop pixel i covers [i - 0.5, i + 0.5]; its s sub-pixel centres are s*i .. s*i + s-1.
     uv_sub = (uv - [x0, y0] + 0.5) * s - 0.5
     tri = uv_sub[np.asarray(faces)]
@@ -317,9 +330,11 @@ def rasterize_model(vertices_mm, faces, R_m2c, t_m2c_mm, K, width, height, pad=0
     shift = 4  # vertex coordinates in 1/16 sub-pixel
     fixed = np.round(np.clip(tri[front], -1e6, 1e6) * (1 << shift)).astype(np.int32)
     canvas = np.zeros(((y1 - y0) * s, (x1 - x0) * s), dtype=np.uint8)
+    # Sub-pixels are filled with s * s, so cv2's area resize (the block mean) gives each pixel's
+    # covered sub-pixel count exactly: about half the time of a numpy block sum.
     for triangle in fixed:
-        cv2.fillConvexPoly(canvas, triangle, 1, lineType=cv2.LINE_8, shift=shift)
-    coverage = canvas.reshape(y1 - y0, s, x1 - x0, s).sum(axis=(1, 3), dtype=np.int32)
+        cv2.fillConvexPoly(canvas, triangle, s * s, lineType=cv2.LINE_8, shift=shift)
+    coverage = cv2.resize(canvas, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
     return coverage * 2 >= s * s, x0, y0
 
 
@@ -338,3 +353,45 @@ def crop_bbox(crop: np.ndarray, x0: int, y0: int) -> list[int]:
     if len(rows) == 0:
         return [-1, -1, -1, -1]
     return [int(x0 + cols[0]), int(y0 + rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)]
+
+
+def gt_info_entry(crop: np.ndarray, x0: int, y0: int, visib: np.ndarray, depth_valid: np.ndarray):
+    """(scene_gt_info entry, full in-image mask) of one object.
+
+    `crop` at (x0, y0) is the object's silhouette from `rasterize_model` (it may reach beyond
+    the image), `visib` its visible pixels in the image (from the renderer's label image) and
+    `depth_valid` the pixels with a depth value. The in-image mask is the silhouette united with
+    the visible pixels (so mask >= mask_visib); px_count_all also counts the silhouette beyond
+    the image border, as BOP does.
+    """
+    height, width = visib.shape
+    in_image = visib.copy()
+    ix0, iy0 = max(x0, 0), max(y0, 0)
+    ix1, iy1 = min(x0 + crop.shape[1], width), min(y0 + crop.shape[0], height)
+    inside = 0
+    if ix1 > ix0 and iy1 > iy0:
+        in_crop = crop[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
+        in_image[iy0:iy1, ix0:ix1] |= in_crop
+        inside = int(np.count_nonzero(in_crop))
+    px_all = int(np.count_nonzero(in_image)) + int(np.count_nonzero(crop)) - inside
+    px_visib = int(np.count_nonzero(visib))
+    info = {
+        "bbox_obj": _union_bbox(mask_bbox(in_image), crop_bbox(crop, x0, y0)),
+        "bbox_visib": mask_bbox(visib),
+        "px_count_all": px_all,
+        "px_count_valid": int(np.count_nonzero(in_image & depth_valid)),
+        "px_count_visib": px_visib,
+        "visib_fract": float(px_visib / px_all) if px_all else 0.0,
+    }
+    return info, in_image
+
+
+def _union_bbox(a, b):
+    boxes = [box for box in (a, b) if box[2] > 0]
+    if not boxes:
+        return [-1, -1, -1, -1]
+    x0 = min(box[0] for box in boxes)
+    y0 = min(box[1] for box in boxes)
+    x1 = max(box[0] + box[2] for box in boxes)
+    y1 = max(box[1] + box[3] for box in boxes)
+    return [x0, y0, x1 - x0, y1 - y0]

@@ -1,0 +1,123 @@
+"""What the synthetic BOP dataset renders and how widely it randomises it (`hdlr dataset`).
+
+The generator (hdlr.experiments.dataset) reads this config; the pose sampling, textures and sensor
+noise (hdlr.perception.pose_sampling, .textures, .dataset_noise) draw from it.
+"""
+
+from dataclasses import dataclass, field
+
+from hdlr.models.objects import SlabGeometry
+
+
+@dataclass
+class DatasetConfig:
+    """What to render and how widely to randomise it (metres and degrees)."""
+
+    # Number of images and the seed that fixes all of them.
+    images: int = 1000
+    seed: int = 0
+    # Image size; 1280x720 and 640x480 use the AE470-like streams of hdlr.scenario.vision.
+    width: int = 1280
+    height: int = 720
+    # Images per chunk (one BOP scene folder, one task for a worker).
+    images_per_chunk: int = 50
+    # Lights, textures, materials and distractors are re-drawn every this many images.
+    images_per_setting: int = 20
+    # BOP depth scale: depth_mm = png_value * depth_scale (0.1 -> up to 6.5 m).
+    depth_scale: float = 0.1
+    # Camera-to-slab distance (front-face centre), the paper's setup: 0.6-1.5 m.
+    slab_distance_min: float = 0.6
+    slab_distance_max: float = 1.5
+    # Slab yaw about the vertical and tilt about its horizontal axes (upright, roughly facing).
+    slab_yaw_max_deg: float = 30.0
+    slab_tilt_max_deg: float = 5.0
+    # Slab centre height above the floor.
+    slab_height_min: float = 0.9
+    slab_height_max: float = 1.7
+    # Direction from the camera to the slab: azimuth about the slab normal, and elevation
+    # (positive: camera above the slab, looking down).
+    view_azimuth_max_deg: float = 30.0
+    view_elevation_min_deg: float = -10.0
+    view_elevation_max_deg: float = 30.0
+    # The optical axis aims at the slab centre plus a random offset of up to this (m).
+    aim_offset_max: float = 0.25
+    # Camera roll about its optical axis.
+    camera_roll_max_deg: float = 8.0
+    # Largest angle between the optical axis and the slab normal (consistency with the checks).
+    view_angle_max_deg: float = 50.0
+    # Camera mount on the wrist flange F: X_FC (must match the crane model's tcp frame).
+    p_FC: list[float] = field(default_factory=lambda: [0.30, 0.0, 0.15])
+    # Camera pitch down about the flange y axis.
+    camera_pitch_down_deg: float = 12.0
+    # Nominal peg mount X_FO1 (as ObjectsConfig) and the dataset's wider mount range:
+    p_FO1: list[float] = field(default_factory=lambda: [0.75, 0.0, 0.0])
+    # uniform per-axis position offset in O1 ...
+    mount_position_range: float = 0.02
+    # ... and uniform tilt of the peg axis (degrees); the spin about the axis is free.
+    mount_angle_range_deg: float = 5.0
+    # Render the stand-in of the tool holder (box from the flange to the peg's back face).
+    tool_holder: bool = True
+    # Lights per setting (plus a dim headlight), and their intensity range; each light
+    # costs render time (about +15 ms per light at 640x480 on CPU).
+    light_count_min: int = 1
+    light_count_max: int = 3
+    light_intensity_min: float = 0.3
+    light_intensity_max: float = 1.2
+    # Distractor objects per setting (boxes, spheres, cylinders): 0..distractors_max.
+    distractors_max: int = 3
+    # Probability that an object gets a brushed-metal texture rather than a plain colour.
+    metal_texture_probability: float = 0.7
+    # Colour noise (0-255 levels, uniform integer noise of about this std), its std drawn
+    # uniformly in [0, rgb_noise_std_max] per image.
+    rgb_noise_std_max: float = 4.0
+    # Probability that an image gets the stereo depth noise of CameraConfig.
+    depth_noise_probability: float = 0.5
+    # Pose samples tried per image before the constraints are declared impossible.
+    max_pose_tries: int = 200
+    # Approach views, as the crane sees them while aligning positions: this fraction of the
+    # images puts the slab right behind the peg, its normal along the peg axis (within
+    # approach_tilt_max_deg), the peg tip approach_standoff_min..max in front of a random
+    # hole, offset sideways by up to approach_lateral_max (m) and rolled by up to
+    # camera_roll_max_deg. The rest are free views of the slab at slab_distance_min..max.
+    approach_probability: float = 0.35
+    approach_standoff_min: float = 0.005
+    approach_standoff_max: float = 0.25
+    approach_lateral_max: float = 0.04
+    approach_tilt_max_deg: float = 6.0
+
+    def validate(self):
+        def need(condition, message):
+            if not condition:
+                raise ValueError(message)
+
+        need(isinstance(self.images, int) and self.images > 0, f"images must be a positive integer, got {self.images}")
+        need(self.width >= 16 and self.height >= 16, f"image size {self.width}x{self.height} is too small")
+        need(self.images_per_chunk > 0 and self.images_per_setting > 0,
+             "images_per_chunk and images_per_setting must be > 0")
+        need(0 < self.depth_scale, "depth_scale must be > 0")
+        need(0 < self.slab_distance_min <= self.slab_distance_max, "need 0 < slab_distance_min <= slab_distance_max")
+        need(self.slab_distance_min > self.p_FO1[0] - self.p_FC[0],
+             "slab_distance_min must exceed the peg tip's distance from the camera (the peg would pierce the slab)")
+        need(0 <= self.slab_yaw_max_deg < 90 and 0 <= self.slab_tilt_max_deg < 45,
+             "slab yaw must be in [0, 90), tilt in [0, 45)")
+        need(self.slab_height_min <= self.slab_height_max and self.slab_height_min > SlabGeometry().height / 2,
+             "slab heights must be ordered and keep the slab above the floor")
+        need(-89 < self.view_elevation_min_deg <= self.view_elevation_max_deg < 89,
+             "view elevations must be ordered in (-89, 89)")
+        need(0 < self.view_angle_max_deg <= 89, "view_angle_max_deg must be in (0, 89]")
+        need(1 <= self.light_count_min <= self.light_count_max, "need 1 <= light_count_min <= light_count_max")
+        need(0 <= self.light_intensity_min <= self.light_intensity_max, "light intensities must be ordered and >= 0")
+        need(self.distractors_max >= 0 and self.rgb_noise_std_max >= 0,
+             "distractors_max and rgb_noise_std_max must be >= 0")
+        need(self.max_pose_tries > 0, "max_pose_tries must be > 0")
+        need(len(self.p_FC) == 3 and len(self.p_FO1) == 3, "p_FC and p_FO1 need 3 values")
+        need(0.0 <= self.approach_probability <= 1.0, "approach_probability must be in [0, 1]")
+        need(0.0 < self.approach_standoff_min <= self.approach_standoff_max,
+             "need 0 < approach_standoff_min <= approach_standoff_max (the peg may not pierce the slab)")
+        need(self.approach_lateral_max >= 0 and 0 <= self.approach_tilt_max_deg < 30,
+             "approach_lateral_max must be >= 0 and approach_tilt_max_deg in [0, 30)")
+
+    def chunk_sizes(self) -> list[int]:
+        """Images in each chunk: images_per_chunk each, the rest in the last one."""
+        full, rest = divmod(self.images, self.images_per_chunk)
+        return [self.images_per_chunk] * full + ([rest] if rest else [])

@@ -11,7 +11,6 @@ focal length, 384 px = the 640x480 stream), so every network sees objects at the
 """
 
 import dataclasses
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -377,10 +376,3 @@ def _image_problem(color, K) -> str:
     if int(rgb.max()) - int(rgb.min()) < 8 or float(rgb.std()) < 2.0:
         return "image is empty (black or uniform)"
     return ""
-
-
-def timed_estimate(pipeline: PoseEstimatorPipeline, rgb, depth_m, K):
-    """(estimates, seconds) of one look."""
-    start = time.perf_counter()
-    out = pipeline.estimate(rgb, depth_m, K)
-    return out, time.perf_counter() - start

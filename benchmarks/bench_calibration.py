@@ -97,7 +97,7 @@ def simulated_scenario(seed: int, segment_durations: list[float]):
 
 
 def run_simulated(seeds: int, segment_durations: list[float], out: pathlib.Path) -> dict:
-    from hdlr.commands.calibrate import run_calibration
+    from hdlr.experiments.calibration import run_calibration
 
     report = {"mode": "simulated", "segment_durations_s": segment_durations,
               "start_spread_deg": START_SPREAD_DEG,

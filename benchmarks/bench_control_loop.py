@@ -15,22 +15,17 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pydrake.common import RandomGenerator
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.analysis import Simulator
 
 from hdlr.diagrams.crane_control import make_control_diagram
-from hdlr.diagrams.crane_station import set_crane_configuration
+from hdlr.experiments.simulate import initial_configuration, simulate
 from hdlr.scenario import load_scenario
 
 
 def run_once(scenario, sim_time):
+    """(realtime factor on the wall clock, on the CPU clock) of one run through the harness."""
     diagram, control = make_control_diagram(scenario)
-    context = diagram.CreateDefaultContext()
-    diagram.SetRandomContext(context, RandomGenerator(scenario.random_seed))
-    q0 = np.radians(scenario.crane.initial_joint_angles_deg)
-    set_crane_configuration(control.station, context, q0)
-    X0 = control.station.kinematics.X_BT(q0)
+    X0 = control.station.kinematics.X_BT(initial_configuration(scenario, control.station))
     goals = [
         RigidTransform(X0.rotation() @ RotationMatrix.MakeZRotation(np.radians(10)),
                        X0.translation() + [0.3, 0.0, -0.2]),
@@ -38,17 +33,13 @@ def run_once(scenario, sim_time):
         RigidTransform(X0.rotation(), X0.translation() + [0.0, 0.3, 0.1]),
     ]
     port = diagram.GetInputPort("X_BT_ref")
-    port.FixValue(context, X0)
-    simulator = Simulator(diagram, context)
-    simulator.Initialize()
-    wall = time.perf_counter()
-    cpu = time.process_time()
-    for k, t in enumerate(np.linspace(0.0, sim_time, len(goals) + 1)[1:]):
-        port.FixValue(context, goals[k])
-        simulator.AdvanceTo(t)
-    wall = time.perf_counter() - wall
+    events = [(t, lambda context, goal=goal: port.FixValue(context, goal))
+              for t, goal in zip(np.linspace(0.0, sim_time, len(goals) + 1)[:-1], goals)]
+    cpu = time.process_time()  # includes the context set-up, small against the stepping
+    run = simulate(diagram, scenario, control.station, end_time=sim_time, step_s=sim_time,
+                   events=events, prepare=lambda context: port.FixValue(context, X0))
     cpu = time.process_time() - cpu
-    return sim_time / wall, sim_time / cpu
+    return sim_time / run.wall_time_s, sim_time / cpu
 
 
 def main():

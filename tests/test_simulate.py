@@ -124,7 +124,7 @@ def test_progress_to_a_file_is_a_few_plain_lines():
     assert 3 <= len(lines) <= 5, lines  # one every 5 s and one at the end, not 2000
     assert "\r" not in stream.getvalue()
     assert lines[0].startswith("run: ") and "/20.0 sim s" in lines[0] and "orientation" in lines[0]
-    assert "done" in lines[-1]
+    assert "finished (done)" in lines[-1]
 
 
 def test_simulate_progress_to_a_file_stays_short():

@@ -80,14 +80,14 @@ class Progress:
             self.update(sim_time, note)
             self.bar.close()
             return
-        self._line(sim_time, self.clock(), note + " (done)" if note else "done")
+        self._line(sim_time, self.clock(), "finished" + (f" ({note.strip()})" if note else ""))
 
     def _line(self, sim_time: float, now: float, note: str) -> None:
         wall = now - self.start
         total = f"/{self.end_time:.1f}" if math.isfinite(self.end_time) else ""
         rate = f", {sim_time / wall:.2f}x realtime" if wall > 0 else ""
         print(f"{self.label}: {sim_time:.1f}{total} sim s, {wall:.0f} s wall{rate}"
-              + (f"; {note}" if note else ""), file=self.stream, flush=True)
+              + (f"; {note.strip()}" if note else ""), file=self.stream, flush=True)
 
 
 def initial_configuration(scenario: Scenario, station: CraneStation) -> np.ndarray:
@@ -115,13 +115,14 @@ def scene_points_W(station: CraneStation, context: Context) -> np.ndarray:
     return np.asarray(points, dtype=float)
 
 
-def replay_camera_pose(points_W: np.ndarray, margin: float = 0.3, azimuth_deg: float = -70.0,
-                       elevation_deg: float = 25.0) -> tuple[np.ndarray, np.ndarray]:
+def replay_camera_pose(points_W: np.ndarray, margin: float = 0.3, azimuth_deg: float = 145.0,
+                       elevation_deg: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
     """(p_W camera, p_W target) of a perspective view that holds every point, the first being
-    the crane base: aimed at the centre of their bounding box, looking across the base's reach
-    (`azimuth_deg` about Wz from the base-to-centre direction) from `elevation_deg` above, far
-    enough for their bounding sphere (plus `margin` m for the bodies around their origins) to
-    fit Meshcat's field of view."""
+    the crane base: aimed at the centre of their bounding box, from `azimuth_deg` about Wz off
+    the base-to-centre direction and `elevation_deg` above it, far enough for their bounding
+    sphere (plus `margin` m for the bodies around their origins) to fit Meshcat's field of view.
+    The default looks from behind the base and off to its side, over the boom to the work: the
+    room's walls enclose the work side, so a view from there would see a wall."""
     points_W = np.asarray(points_W, dtype=float).reshape(-1, 3)
     target = (points_W.min(axis=0) + points_W.max(axis=0)) / 2
     radius = float(np.max(np.linalg.norm(points_W - target, axis=1))) + margin

@@ -2,7 +2,6 @@
 
 import argparse
 import json
-import sys
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -29,8 +28,8 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     from hdlr.perception.estimator import EstimatorConfig, PoseEstimatorPipeline
-    from hdlr.perception.weights import WEIGHTS_DIR
     from hdlr.perception.evaluation import evaluate_pipeline, write_results
+    from hdlr.perception.weights import WEIGHTS_DIR
 
     config = EstimatorConfig(depth_refine=args.depth_refine, threads=args.threads)
     if args.rgb_refine is not None:
@@ -40,21 +39,11 @@ def run(args) -> int:
     result = evaluate_pipeline(pipeline, args.dataset, args.split, args.max_images,
                                progress=lambda m: print(f"evaluate: {m}", flush=True))
     extra = {"dataset": str(args.dataset), "split": args.split, "weights": str(args.weights or WEIGHTS_DIR),
-             "rgb_refine": config.rgb_refine, "depth_refine": args.depth_refine, "depth_method": args.depth_method if args.depth_refine else None,
+             "rgb_refine": config.rgb_refine, "depth_refine": args.depth_refine,
+             "depth_method": args.depth_method if args.depth_refine else None,
              "estimator": "zebrapose-cpu (not the oracle)"}
     csv_path, metrics_path = write_results(result, args.out, extra)
     for name, m in result.metrics.items():
         print(f"evaluate: {name}: " + json.dumps({k: v for k, v in m.items() if not k.endswith("per_threshold")}))
     print(f"evaluate: wrote {csv_path} and {metrics_path}")
     return 0
-
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="hdlr")
-    register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["evaluate", *(argv if argv is not None else sys.argv[1:])])
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

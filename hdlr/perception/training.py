@@ -1,12 +1,12 @@
 """Training data, `train_one_epoch` and `evaluate` for the detector and the pose networks.
 
-Everything here is a plain function driven by `hdlr train`: the data are numpy arrays prepared once
-from a BOP dataset (cached as .npz next to the checkpoints), batches are drawn with an explicit
-generator, and the loops only step the model they are given.
+Everything here is a plain function driven by hdlr.experiments.training (`hdlr train`): the data
+are numpy arrays prepared once from a BOP dataset (cached as .npz next to the checkpoints),
+batches are drawn with an explicit generator, and the loops only step the model they are given.
 """
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -44,7 +44,6 @@ class TrainingConfig:
     # Torch threads (the machine is shared).
     threads: int = 1
     seed: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------- data
@@ -150,8 +149,9 @@ def augment_colour(images, generator):
     mean = images.mean(dim=(1, 2, 3), keepdim=True)
     images = (images - mean) * g(0.6, 1.4, 1, 1, 1) + mean * g(0.6, 1.4, 1, 1, 1)
     images = images * g(0.85, 1.15, 3, 1, 1)
-    images = images + torch.randn(images.shape, generator=torch.Generator().manual_seed(int(generator.integers(2**31)))) \
-        * g(0.0, 0.04, 1, 1, 1)
+    noise_seed = int(generator.integers(2**31))
+    noise = torch.randn(images.shape, generator=torch.Generator().manual_seed(noise_seed))
+    images = images + noise * g(0.0, 0.04, 1, 1, 1)
     if generator.random() < 0.3:
         kernel = torch.tensor([0.25, 0.5, 0.25])
         kernel = (kernel[:, None] * kernel[None, :]).expand(3, 1, 3, 3)
@@ -190,7 +190,8 @@ def detector_batches(data: dict, indices, batch_size: int, config, generator, au
         index = np.sort(order[start:start + batch_size])
         targets = []
         for i in index:
-            boxes = {obj_id: data["boxes"][i, c] for c, obj_id in enumerate(config.obj_ids) if data["boxes"][i, c, 2] > 0}
+            boxes = {obj_id: data["boxes"][i, c] for c, obj_id in enumerate(config.obj_ids)
+                     if data["boxes"][i, c, 2] > 0}
             targets.append(detection_targets(boxes, config, float(data["scale"][i]), out_hw))
         image = torch.from_numpy(data["image"][index]).permute(0, 3, 1, 2).float().div_(255.0)
         if augment:
@@ -244,7 +245,3 @@ def evaluate(model, loss_fn, batches) -> dict:
                 totals[k] = totals.get(k, 0.0) + v
             count += 1
     return {k: v / max(count, 1) for k, v in totals.items()}
-
-
-def config_dict(config) -> dict:
-    return asdict(config)

@@ -1,7 +1,9 @@
 """Compiled (numba) kernels for the 1 ms control loop.
 
-The plain-numpy versions in `hdlr.kinematics` are the reference; the tests check that these
-agree with them. Numba's on-disk cache keeps the compile cost to the first run.
+The kinematics kernels have their plain-numpy twins in `hdlr.kinematics`, `resolved_rate_step`
+in `ResolvedRateController.step`, and `quintic_evaluate` (of `hdlr.trajectories.QuinticSegment`)
+in tests/test_quintic_trajectory.py; the tests check that each pair agrees.
+Numba's on-disk cache keeps the compile cost to the first run.
 """
 
 import math
@@ -146,7 +148,8 @@ def _hat(w):
 
 @njit(cache=True)
 def quintic_evaluate(tau, coefficients, R0):
-    """(T_BT 4x4, V [w; v], A [alpha; a]) of a segment, as hdlr.trajectories.QuinticSegment."""
+    """(T_BT 4x4, V [w; v], A [alpha; a]) at time tau into a segment of
+    hdlr.trajectories.QuinticSegment (coefficients of `quintic_coefficients`, start rotation R0)."""
     powers = np.empty((3, 6))
     t2 = tau * tau
     t3 = t2 * tau

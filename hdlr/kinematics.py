@@ -64,10 +64,43 @@ def rotation_error(R_BA: np.ndarray, R_BD: np.ndarray) -> np.ndarray:
     return 2.0 * (vec if w >= 0.0 else -vec)
 
 
-def rotation_angle(R_BA: np.ndarray, R_BD: np.ndarray) -> float:
-    """Geodesic angle between two rotations (rad)."""
+def rotation_angle(R_BA, R_BD) -> float:
+    """Geodesic angle between two rotations (rad): the angle of R_BD R_BAᵀ. Takes
+    RotationMatrix or 3×3 arrays; the one rotation-angle helper of hdlr."""
+    R_BA, R_BD = (R.matrix() if isinstance(R, RotationMatrix) else np.asarray(R)
+                  for R in (R_BA, R_BD))
     cos_angle = 0.5 * (np.trace(R_BD @ R_BA.T) - 1.0)
     return float(math.acos(min(1.0, max(-1.0, cos_angle))))
+
+
+def direction_angle(a, b) -> float:
+    """Angle between two directions (rad); neither needs unit length."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    cos_angle = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return math.acos(min(1.0, max(-1.0, cos_angle)))
+
+
+_I3 = np.eye(3)
+
+
+def hat(w: np.ndarray) -> np.ndarray:
+    """The skew matrix [w] with [w] x = w × x."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def so3_exp(theta: np.ndarray) -> np.ndarray:
+    """The rotation matrix of the rotation vector theta (Rodrigues' formula)."""
+    angle = float(np.linalg.norm(theta))
+    K = hat(theta)
+    if angle < 1e-9:
+        return _I3 + K
+    return _I3 + (math.sin(angle) / angle) * K + ((1 - math.cos(angle)) / angle**2) * K @ K
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of R (angle in [0, pi])."""
+    angle_axis = RotationMatrix(R).ToAngleAxis()
+    return angle_axis.angle() * angle_axis.axis()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,8 +268,7 @@ def check_goal(
     R0 = X_BT_start.rotation()
     w_total = rotation_error(R0.matrix(), X_BT_goal.rotation().matrix())
     for s in np.linspace(0.0, 1.0, path_samples + 1)[1:]:
-        angle = float(np.linalg.norm(w_total))
-        R_s = R0 if angle == 0.0 else _axis_angle(w_total / angle, s * angle) @ R0
+        R_s = R0 if not np.any(w_total) else RotationMatrix(so3_exp(s * w_total)) @ R0
         p_s = p0 + s * (X_BT_goal.translation() - p0)
         result = kinematics.solve_ik(RigidTransform(R_s, p_s), q)
         where = "goal" if s == 1.0 else f"{s:.0%} of the way to the goal"
@@ -254,8 +286,3 @@ def check_goal(
         q = result.q
     return q
 
-
-def _axis_angle(axis: np.ndarray, angle: float) -> RotationMatrix:
-    from pydrake.common.eigen_geometry import AngleAxis
-
-    return RotationMatrix(AngleAxis(angle, axis))

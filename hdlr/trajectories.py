@@ -4,51 +4,20 @@ A segment starts from any state (pose, velocity, acceleration), so that a new go
 the current one mid-motion without a jump in position or velocity, and ends at rest on the
 goal. Orientation moves along R(t) = exp([theta(t)]) R0 with theta a quintic in R^3 from 0 to
 log(R1 R0^T); started at rest this is exactly slerp with quintic time scaling.
+
+`quintic_coefficients` is the one quintic: the segments here, the rest-to-rest time scaling of
+the calibration path (`quintic_time_scaling`) and the compiled `_kernels.quintic_evaluate` (its
+numpy twin is in the tests) all use it.
 """
 
 import dataclasses
 import math
 
 import numpy as np
-from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 
 from hdlr import _kernels
-
-
-_I3 = np.eye(3)
-
-
-def _hat(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-
-
-def so3_exp(theta: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula."""
-    angle = float(np.linalg.norm(theta))
-    K = _hat(theta)
-    if angle < 1e-9:
-        return _I3 + K
-    return _I3 + (math.sin(angle) / angle) * K + ((1 - math.cos(angle)) / angle**2) * K @ K
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of R (angle in [0, pi])."""
-    angle_axis = RotationMatrix(R).ToAngleAxis()
-    return angle_axis.angle() * angle_axis.axis()
-
-
-def so3_left_jacobian(theta: np.ndarray) -> np.ndarray:
-    """J_l with d/dt exp([theta]) = [J_l(theta) theta_dot] exp([theta])."""
-    angle = float(np.linalg.norm(theta))
-    K = _hat(theta)
-    if angle < 1e-6:
-        return _I3 + 0.5 * K + K @ K / 6.0
-    return (
-        _I3
-        + ((1 - math.cos(angle)) / angle**2) * K
-        + ((angle - math.sin(angle)) / angle**3) * K @ K
-    )
+from hdlr.kinematics import so3_exp, so3_log
 
 
 def quintic_coefficients(x0, v0, a0, x1, duration) -> np.ndarray:
@@ -61,6 +30,16 @@ def quintic_coefficients(x0, v0, a0, x1, duration) -> np.ndarray:
     c4 = (-30 * delta + 16 * v0 * T + 3 * a0 * T**2) / (2 * T**4)
     c5 = (12 * delta - 6 * v0 * T - a0 * T**2) / (2 * T**5)
     return np.array([x0, v0, 0.5 * a0, c3, c4, c5])
+
+
+# s(τ) = 10τ³ − 15τ⁴ + 6τ⁵: from 0 at rest to 1 at rest in unit time.
+_REST_TO_REST = quintic_coefficients(0.0, 0.0, 0.0, 1.0, 1.0)
+
+
+def quintic_time_scaling(tau) -> np.ndarray:
+    """s(τ) of the rest-to-rest quintic on τ ∈ [0, 1] (zero velocity and acceleration at both
+    ends), clamped outside."""
+    return np.polynomial.polynomial.polyval(np.clip(tau, 0.0, 1.0), _REST_TO_REST)
 
 
 def _polynomial(coefficients: np.ndarray, t: float):
@@ -147,24 +126,12 @@ class QuinticSegment:
         return self.t0 + self.duration
 
     def evaluate(self, t: float):
-        """(X_BT, V_BT = [w; v], A_BT = [alpha; a]) at time t, held at the ends."""
+        """(X_BT, V_BT = [w; v], A_BT = [alpha; a]) at time t, held at the ends (the compiled
+        kernel; tests/test_quintic_trajectory.py holds its numpy reference)."""
         if t - self.t0 >= self.duration:
             return self._final
         T, V, A = _kernels.quintic_evaluate(max(t - self.t0, 0.0), self.coefficients, self.R0)
         return RigidTransform(T), V, A
-
-    def evaluate_reference(self, t: float):
-        """`evaluate` in plain numpy (the reference the compiled kernel is tested against)."""
-        if t - self.t0 >= self.duration:
-            return self._final
-        y, y_dot, y_ddot = _polynomial(self.coefficients, max(t - self.t0, 0.0))
-        theta = y[:3]
-        J_l = so3_left_jacobian(theta)
-        R = so3_exp(theta) @ self.R0
-        V = np.concatenate([J_l @ y_dot[:3], y_dot[3:]])
-        # The J_l-dot term is second order in theta_dot and left out.
-        A = np.concatenate([J_l @ y_ddot[:3], y_ddot[3:]])
-        return RigidTransform(RotationMatrix(R), y[3:]), V, A
 
     def __post_init__(self):
         # At rest on the goal after the end: computed once, returned for every later time.
@@ -193,6 +160,3 @@ def _sampled_peaks(coefficients: np.ndarray, duration: float, samples: int = 64)
         np.linalg.norm(acceleration[:, 3:], axis=1).max(),
     )
 
-
-def axis_angle_rotation(axis, angle: float) -> RotationMatrix:
-    return RotationMatrix(AngleAxis(angle, np.asarray(axis, dtype=float) / np.linalg.norm(axis)))

@@ -5,11 +5,10 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 
-from hdlr.calibration.path import (
-    CalibrationPathConfig, CalibrationSequencerConfig, calibration_path_waypoints,
-    quintic_time_scaling)
+from hdlr.calibration.path import CalibrationPathConfig, CalibrationSequencerConfig, calibration_path_waypoints
 from hdlr.systems.calibration_path_sequencer import CalibrationPathSequencer
-from hdlr.systems.quintic_trajectory import GoalStatus
+from hdlr.systems.messages import GoalStatus
+from hdlr.trajectories import quintic_time_scaling
 
 X_BT = RigidTransform(RollPitchYaw(-1.78, 0.1, -1.57), [4.5, 0.1, 1.6])
 PATH = CalibrationPathConfig(segment_durations=[1.0, 3.0])
@@ -103,4 +102,4 @@ def test_a_rejected_waypoint_fails_the_path():
 
 def test_bad_path_is_refused_at_construction():
     with pytest.raises(ValueError, match="one length, one angle and one duration"):
-        CalibrationPathSequencer(CalibrationPathConfig(segment_durations=[1.0]))
+        CalibrationPathSequencer(CalibrationPathConfig(segment_durations=[1.0]), CONFIG)

@@ -2,9 +2,9 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 
-from hdlr.scenario.task import ConsistencyConfig
+from hdlr.consistency import ConsistencyConfig
 from hdlr.systems.consistency_checker import ConsistencyChecker
-from hdlr.systems.pose_estimator import EstimateSet, ObjectEstimate
+from hdlr.systems.messages import EstimateSet, ObjectEstimate
 
 X_BT = RigidTransform(RollPitchYaw(np.radians([-90, 0, -90])), [4.5, 0, 1.5])  # looks along +x
 X_CO1_NOMINAL = RigidTransform([0.0, 0.15, 0.45])
@@ -12,7 +12,8 @@ SLAB = RigidTransform([0.0, 0.1, 1.0])
 
 
 def _checked(*sets, X_BT_measured=X_BT):
-    dut = ConsistencyChecker(ConsistencyConfig(), X_CO1_NOMINAL, 1, 2)
+    # Updates every 0.3 s, 10 ms after each set below is published.
+    dut = ConsistencyChecker(ConsistencyConfig(), X_CO1_NOMINAL, 1, 2, period_s=0.3, offset_s=0.01)
     context = dut.CreateDefaultContext()
     dut.X_BT_measured_input.FixValue(context, X_BT_measured)
     simulator = Simulator(dut, context)
@@ -53,3 +54,18 @@ def test_non_finite_kinematics_rejects_everything():
     bad = RigidTransform([np.nan, 0, 0])
     out, rejected = _checked((X_CO1_NOMINAL, SLAB), X_BT_measured=bad)
     assert not out.get(1).valid and not out.get(2).valid and rejected == 2
+
+
+def test_each_published_set_is_checked_once_when_its_update_comes():
+    dut = ConsistencyChecker(ConsistencyConfig(), X_CO1_NOMINAL, 1, 2, period_s=0.1, offset_s=0.01)
+    context = dut.CreateDefaultContext()
+    dut.X_BT_measured_input.FixValue(context, X_BT)
+    bad = RigidTransform([0.1, 0.15, 0.45])  # off the mount: rejected
+    dut.estimates_input.FixValue(context, EstimateSet(0.0, 0.0, "oracle", (
+        ObjectEstimate(1, bad, 1.0, "", 0.0), ObjectEstimate(2, SLAB, 1.0, "", 0.0))))
+    simulator = Simulator(dut, context)
+    simulator.AdvanceTo(0.005)
+    assert dut.estimates_output.Eval(context).source == "none"  # before its update: nothing yet
+    simulator.AdvanceTo(0.35)  # four updates see the same set: it counts once
+    assert dut.estimates_output.Eval(context).get(1).reason.startswith("rejected: peg mount")
+    assert dut.rejected_count_output.Eval(context)[0] == 1

@@ -2,14 +2,14 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from hdlr import _kernels
 from hdlr.diagrams.crane_station import crane_model_text
-from hdlr.kinematics import GoalRejected, check_goal, rotation_error
+from hdlr.kinematics import GoalRejected, check_goal, direction_angle, rotation_angle, rotation_error, so3_exp, so3_log
 
 
 @pytest.fixture(scope="module")
@@ -80,10 +80,22 @@ def test_compiled_kernel_matches_numpy(kinematics):
 def test_rotation_error_is_small_angle_rotation_vector():
     R_a = RollPitchYaw(0.3, -0.2, 1.0).ToRotationMatrix()
     delta = np.array([1e-4, -2e-4, 3e-4])
-    from hdlr.trajectories import so3_exp
-
     R_b = so3_exp(delta) @ R_a.matrix()
     np.testing.assert_allclose(rotation_error(R_a.matrix(), R_b), delta, atol=1e-10)
+
+
+def test_rotation_and_direction_angles_of_made_up_rotations():
+    R_a = RollPitchYaw(0.3, -0.2, 1.0).ToRotationMatrix()
+    for angle in (0.0, 1e-3, 0.7, 3.0):
+        axis = np.array([0.2, -0.5, 0.8]) / np.linalg.norm([0.2, -0.5, 0.8])
+        R_b = RotationMatrix(so3_exp(angle * axis)) @ R_a
+        assert rotation_angle(R_a, R_b) == pytest.approx(angle, abs=1e-7)
+        assert rotation_angle(R_a.matrix(), R_b.matrix()) == rotation_angle(R_a, R_b)
+        assert rotation_angle(R_b, R_a) == pytest.approx(angle, abs=1e-7)
+    np.testing.assert_allclose(so3_log(so3_exp(0.7 * axis)), 0.7 * axis, atol=1e-12)
+    assert direction_angle([1, 0, 0], [0, 3, 0]) == pytest.approx(math.pi / 2)
+    assert direction_angle([1, 1, 0], [2, 2, 0]) == pytest.approx(0.0, abs=1e-7)
+    assert direction_angle([0, 0, 1], [0, 0, -0.5]) == pytest.approx(math.pi)
 
 
 def test_ik_recovers_a_made_up_configuration(kinematics, q_home):

@@ -7,8 +7,8 @@ from hdlr.calibration.config import CalibrationConfig
 from hdlr.calibration.matching import rotation_error_deg
 from hdlr.calibration.path import CalibrationPathConfig
 from hdlr.calibration.synthetic import SyntheticCalibrationConfig, make_synthetic_case
+from hdlr.systems.messages import VisualOdometryStatus
 from hdlr.systems.motion_calibrator import MotionCalibrator
-from hdlr.systems.visual_odometry import VisualOdometryStatus
 
 PERIOD = 1.0 / 30.0
 # A 6 s path keeps the Python loop short; the matching floors hold for it too.
@@ -25,7 +25,7 @@ def _feed(case, config=CalibrationConfig(), failures=None, recording_until=None)
     end = tcp.times[-1] if recording_until is None else recording_until
     dut.recording_input.FixValue(context, [1.0])
     frames = 0
-    for k, t in enumerate(np.arange(0.0, end + 1e-9, PERIOD)):
+    for t in np.arange(0.0, end + 1e-9, PERIOD):
         # The VO status holds the latest frame captured up to now (it runs one period ahead).
         seen = np.flatnonzero(vo.times <= t - PERIOD + 1e-9)
         if len(seen):

@@ -5,9 +5,9 @@ import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
-from hdlr.kinematics import rotation_angle
+from hdlr.kinematics import hat, rotation_angle, so3_exp
 from hdlr.systems.quintic_trajectory import QuinticTrajectory
-from hdlr.trajectories import MotionLimits, QuinticSegment, quintic_coefficients
+from hdlr.trajectories import MotionLimits, QuinticSegment, quintic_coefficients, quintic_time_scaling
 
 LIMITS = MotionLimits(0.1, 0.1, 0.1, 0.15, 1.0)
 
@@ -111,13 +111,49 @@ def test_bad_goal_is_rejected_and_the_crane_holds(kinematics, q_home, bad_offset
     np.testing.assert_allclose(dut.V_BT_d_output.Eval(context), 0.0)
 
 
+def _so3_left_jacobian(theta: np.ndarray) -> np.ndarray:
+    """J_l with d/dt exp([theta]) = [J_l(theta) theta_dot] exp([theta])."""
+    angle = float(np.linalg.norm(theta))
+    K = hat(theta)
+    if angle < 1e-6:
+        return np.eye(3) + 0.5 * K + K @ K / 6.0
+    return (np.eye(3) + ((1 - math.cos(angle)) / angle**2) * K
+            + ((angle - math.sin(angle)) / angle**3) * K @ K)
+
+
+def _evaluate_reference(segment: QuinticSegment, t: float):
+    """QuinticSegment.evaluate in plain numpy: the reference the compiled kernel is tested
+    against."""
+    if t - segment.t0 >= segment.duration:
+        return segment.evaluate(t)  # held at the goal (not the kernel)
+    tau = max(t - segment.t0, 0.0)
+    powers = np.array([[1, tau, tau**2, tau**3, tau**4, tau**5],
+                       [0, 1, 2 * tau, 3 * tau**2, 4 * tau**3, 5 * tau**4],
+                       [0, 0, 2, 6 * tau, 12 * tau**2, 20 * tau**3]])
+    y, y_dot, y_ddot = powers @ segment.coefficients
+    J_l = _so3_left_jacobian(y[:3])
+    R = so3_exp(y[:3]) @ segment.R0
+    V = np.concatenate([J_l @ y_dot[:3], y_dot[3:]])
+    # The J_l-dot term is second order in theta_dot and left out.
+    A = np.concatenate([J_l @ y_ddot[:3], y_ddot[3:]])
+    return RigidTransform(RotationMatrix(R), y[3:]), V, A
+
+
+def test_rest_to_rest_time_scaling_is_the_same_quintic():
+    tau = np.linspace(0.0, 1.0, 11)
+    c = quintic_coefficients(0.0, 0.0, 0.0, 1.0, 1.0)
+    np.testing.assert_allclose(c, [0, 0, 0, 10, -15, 6], atol=1e-12)
+    np.testing.assert_allclose(quintic_time_scaling(tau), np.polynomial.Polynomial(c)(tau),
+                               atol=1e-15)
+
+
 def test_compiled_evaluation_matches_reference():
     X0 = RigidTransform(RotationMatrix.MakeXRotation(0.3), [4.5, 0.0, 1.8])
     X1 = RigidTransform(X0.rotation() @ RotationMatrix.MakeYRotation(0.4), [4.8, 0.2, 1.6])
     segment = QuinticSegment.plan(0.0, X0, np.array([0.01, 0, 0, 0.05, 0, 0]), np.zeros(6), X1, LIMITS)
     for t in np.linspace(0, segment.duration * 1.1, 17):
         X_a, V_a, A_a = segment.evaluate(t)
-        X_b, V_b, A_b = segment.evaluate_reference(t)
+        X_b, V_b, A_b = _evaluate_reference(segment, t)
         np.testing.assert_allclose(X_a.GetAsMatrix4(), X_b.GetAsMatrix4(), atol=1e-12)
         np.testing.assert_allclose(V_a, V_b, atol=1e-12)
         np.testing.assert_allclose(A_a, A_b, atol=1e-12)

@@ -1,5 +1,10 @@
 """The calibration path of eq:psm1–psm3: a short asymmetric point-to-point path with the TCP
-orientation held, along the TCP's own n and s axes."""
+orientation held, along the TCP's own n and s axes, and its one executor.
+
+`CalibrationPathExecutor` is the pure step function that runs the path against the trajectory
+generator; `hdlr calibrate` (CalibrationPathSequencer) and the loop's TaskSequencer both drive
+it, so the calibration that is graded is the one the loop runs.
+"""
 
 
 import dataclasses
@@ -7,6 +12,8 @@ import math
 
 import numpy as np
 from pydrake.math import RigidTransform
+
+from hdlr.trajectories import quintic_time_scaling
 
 
 @dataclasses.dataclass
@@ -27,9 +34,11 @@ class CalibrationPathConfig:
 
 @dataclasses.dataclass
 class CalibrationSequencerConfig:
-    """When the path starts and how long it rests around its motions."""
+    """When the path starts and how long it rests around its motions (`CalibrationPathExecutor`)."""
 
-    # Simulation time [s] at which the path starts from the current TCP pose.
+    # Simulation time [s] at which `hdlr calibrate` starts the path from the current TCP pose.
+    # Not used inside the loop: there the TaskSequencer starts the path as soon as the
+    # orientation phase is done; every other setting below applies there too.
     start_time_s: float = 0.2
     # Recording (and VO) runs this long [s] at rest before the first waypoint is sent, so that
     # C0 is a frame at rest.
@@ -80,10 +89,10 @@ def calibration_path_waypoints(
     return waypoints
 
 
-def quintic_time_scaling(tau: np.ndarray) -> np.ndarray:
-    """s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ on τ ∈ [0, 1] (zero velocity and acceleration at both ends)."""
-    tau = np.clip(tau, 0.0, 1.0)
-    return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+def segment_position(p_start: np.ndarray, p_end: np.ndarray, tau) -> np.ndarray:
+    """The position at normalised time tau (clamped to [0, 1]) of the rest-to-rest quintic
+    point-to-point motion from p_start to p_end: p_start + s(tau) (p_end - p_start)."""
+    return p_start + quintic_time_scaling(tau) * (p_end - p_start)
 
 
 def sample_calibration_path(
@@ -98,8 +107,88 @@ def sample_calibration_path(
     p_BT = np.repeat(p[:1], len(times), axis=0)
     t_start = 0.0
     for i, duration in enumerate(segment_durations):
-        s = quintic_time_scaling((times - t_start) / duration)[:, None]
         active = times >= t_start
-        p_BT[active] = (p[i] + s * (p[i + 1] - p[i]))[active]
+        p_BT[active] = segment_position(p[i], p[i + 1], (times[active, None] - t_start) / duration)
         t_start += duration
     return p_BT, waypoints[0].rotation().matrix()
+
+
+class CalibrationPathExecutor:
+    """Runs the calibration path against the trajectory generator, one step at a time.
+
+    A pure function of (status, time, goal status) -> new status, with the status a
+    `CalibrationPathStatus` (hdlr.systems.messages; read by attribute and changed with
+    `dataclasses.replace`, since this layer cannot import it). `start` takes the waypoints of
+    eq:psm1–psm3 from the start pose and holds it with the recording on; `lead_time_s` later the
+    first segment begins. A segment streams references to X_BT_ref every `reference_period_s`
+    along its quintic profile over its `segment_durations`, then sends its end waypoint; the
+    next segment begins once the goal status reports that waypoint accepted and arrived and
+    `settle_time_s` has passed (and never before its duration is over). After the last one
+    settles the path is "done" and the recording stops. A goal rejected by the trajectory stops
+    it as "failed" with the reason. `status.X_BT_ref` is the reference to command.
+    """
+
+    def __init__(self, path: CalibrationPathConfig, execution: CalibrationSequencerConfig):
+        _check_config(path)
+        self.path = path
+        self.execution = execution
+
+    def start(self, status, t: float, X_BT_start: RigidTransform):
+        """The status of a path that starts now from X_BT_start (recording, at rest)."""
+        waypoints = tuple(calibration_path_waypoints(X_BT_start, self.path))
+        return dataclasses.replace(
+            status, phase="recording", waypoint_index=0, num_waypoints=len(waypoints),
+            start_time=t, segment_start_time=t, accepted_before=0, rejected_before=0,
+            waypoint_sent=False, last_reference_time=math.nan, end_time=math.nan,
+            failure_reason="", waypoints=waypoints, X_BT_ref=waypoints[0])
+
+    def step(self, status, t: float, goal_status):
+        """One update at time t: the new status (`status` itself when nothing changes)."""
+        if status.phase not in ("recording", "moving"):
+            return status
+        if status.phase == "recording":
+            if t >= status.segment_start_time + self.execution.lead_time_s - 1e-9:
+                return self._start_segment(status, 1, t, goal_status)
+            return status
+        i = status.waypoint_index
+        if goal_status.rejected > status.rejected_before:
+            return dataclasses.replace(
+                status, phase="failed", end_time=t,
+                failure_reason=f"waypoint {i} rejected: {goal_status.last_rejection}")
+        duration = self.path.segment_durations[i - 1]
+        if not status.waypoint_sent:
+            tau = (t - status.segment_start_time) / duration
+            if tau >= 1.0 - 1e-9:
+                return dataclasses.replace(
+                    status, waypoint_sent=True, accepted_before=goal_status.accepted,
+                    last_reference_time=t, X_BT_ref=status.waypoints[i])
+            if t >= status.last_reference_time + self.execution.reference_period_s - 1e-9:
+                return dataclasses.replace(status, last_reference_time=t,
+                                           X_BT_ref=self._along(status, i, tau))
+            return status
+        if goal_status.accepted <= status.accepted_before:
+            return status  # the trajectory has not taken the waypoint yet
+        ready = max(goal_status.arrival_time + self.execution.settle_time_s,
+                    status.segment_start_time + duration)
+        if t < ready - 1e-9:
+            return status
+        if i + 1 < status.num_waypoints:
+            return self._start_segment(status, i + 1, t, goal_status)
+        return dataclasses.replace(status, phase="done", end_time=t)
+
+    def _start_segment(self, status, index: int, t: float, goal_status):
+        """Segment `index` begins: its first streamed reference, or its end waypoint at once."""
+        streamed = self.execution.reference_period_s > 0.0
+        status = dataclasses.replace(
+            status, phase="moving", waypoint_index=index, segment_start_time=t,
+            accepted_before=goal_status.accepted, rejected_before=goal_status.rejected,
+            waypoint_sent=not streamed, last_reference_time=t)
+        X_BT_ref = self._along(status, index, 0.0) if streamed else status.waypoints[index]
+        return dataclasses.replace(status, X_BT_ref=X_BT_ref)
+
+    @staticmethod
+    def _along(status, index: int, tau: float) -> RigidTransform:
+        """The pose at normalised time tau of segment `index` (the path holds the orientation)."""
+        X_start, X_end = status.waypoints[index - 1], status.waypoints[index]
+        return RigidTransform(X_start.rotation(), segment_position(
+            X_start.translation(), X_end.translation(), tau))

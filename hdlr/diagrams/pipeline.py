@@ -125,14 +125,19 @@ def add_pipeline(builder: DiagramBuilder, scenario: Scenario, meshcat=None, esti
     if pose_estimator.body_poses_input is not None:
         builder.Connect(plant.get_body_poses_output_port(), pose_estimator.body_poses_input)
 
+    # The checker and the filter update once per published estimate: one and two plant steps
+    # after the estimator publishes (simultaneous updates would see the previous estimates).
+    published = pose_estimator.publication_offset_s
+    step = scenario.crane.time_step
     X_CO1_nominal = vision.X_FC.inverse() @ nominal_peg_mount(scenario.scene.objects)
     checker = builder.AddNamedSystem("consistency_checker", ConsistencyChecker(
-        scenario.consistency, X_CO1_nominal, PEG_OBJ_ID, SLAB_OBJ_ID))
+        scenario.consistency, X_CO1_nominal, PEG_OBJ_ID, SLAB_OBJ_ID, perception.period_s,
+        published + step))
     builder.Connect(pose_estimator.estimates_output, checker.estimates_input)
     builder.Connect(control.forward_kinematics.X_BT_output, checker.X_BT_measured_input)
 
     gma = builder.AddNamedSystem("gma_filter", GmaFilter(
-        ids, scenario.gma.weight, scenario.gma.reset_after_s))
+        ids, scenario.gma, perception.period_s, published + 2 * step))
     builder.Connect(checker.estimates_output, gma.estimates_input)
 
     holes = hole_frames()
@@ -140,7 +145,8 @@ def add_pipeline(builder: DiagramBuilder, scenario: Scenario, meshcat=None, esti
     if not 0 <= k < len(holes):
         raise ValueError(f"sequencer.hole_index {k} out of range: the slab has {len(holes)} holes")
     sequencer = builder.AddNamedSystem("task_sequencer", TaskSequencer(
-        scenario.sequencer, holes[k], PEG_OBJ_ID, SLAB_OBJ_ID, scenario.calibration.path))
+        scenario.sequencer, holes[k], PEG_OBJ_ID, SLAB_OBJ_ID, scenario.calibration.path,
+        scenario.calibration.execution))
     builder.Connect(gma.estimates_output, sequencer.estimates_input)
     builder.Connect(control.forward_kinematics.X_BT_output, sequencer.X_BT_measured_input)
     builder.Connect(control.trajectory.goal_status_output, sequencer.goal_status_input)

@@ -7,9 +7,10 @@ import math
 
 import numpy as np
 
-from hdlr import vision_control as vc
+from hdlr import alignment, gma
 from hdlr.diagrams.pipeline import Pipeline
 from hdlr.experiments.loggers import RunLogs
+from hdlr.kinematics import rotation_angle
 from hdlr.models.objects import PegGeometry, hole_diameters
 from hdlr.scenario import Scenario
 
@@ -25,8 +26,8 @@ def error_series(logs: RunLogs, which: str = "filtered"):
         if X1 is None or X2 is None:
             continue
         times.append(stamp)
-        euler.append(vc.euler_xyz_abs_deg(vc.rotation_difference(X1.rotation(), X2.rotation())))
-        p_C.append(vc.position_error_C(X1, X2, logs.X_O2Hk, logs.depth_offset))
+        euler.append(alignment.euler_xyz_abs_deg(alignment.rotation_difference(X1.rotation(), X2.rotation())))
+        p_C.append(alignment.position_error_C(X1, X2, logs.X_O2Hk, logs.depth_offset))
     return np.array(times), np.array(euler).reshape(-1, 3), np.array(p_C).reshape(-1, 3)
 
 
@@ -58,7 +59,7 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
     depth_offset = scenario.sequencer.depth_offset
 
     def tip_error(X_WO1):  # (lateral, depth) of the peg tip in the hole frame
-        return vc.true_tip_error_in_hole(X_WO1, X_WO2, pipeline.X_O2Hk, depth_offset)[:2]
+        return alignment.true_tip_error_in_hole(X_WO1, X_WO2, pipeline.X_O2Hk, depth_offset)[:2]
 
     true_tip = np.array([tip_error(X) for X in logs.X_WO1_true]).reshape(-1, 2)
     lateral, depth = true_tip[:, 0], true_tip[:, 1]
@@ -87,12 +88,12 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
                and abs(final_depth) <= scenario.case.max_depth_error and unsafe == 0)
     source = pipeline.estimator.label
     raw_times, _, raw_p = error_series(logs, "raw")
-    gma_delay = vc.gma_delay(scenario.gma.weight, scenario.perception.period_s)
+    gma_delay = gma.gma_delay(scenario.gma.weight, scenario.perception.period_s)
     common = np.intersect1d(raw_times, times)
     if len(common) > 8:
         raw_z = raw_p[np.searchsorted(raw_times, common), 2]
         filt_z = p_C[np.searchsorted(times, common), 2]
-        gma_delay["measured_lag_s"] = vc.measured_lag_s(common, raw_z, filt_z)
+        gma_delay["measured_lag_s"] = gma.measured_lag_s(common, raw_z, filt_z)
     odometry = scenario.perception.odometry
     return {
         "estimator": source,
@@ -154,11 +155,11 @@ def calibration_summary(result, logs: RunLogs, start_time) -> dict:
         # Against the kinematic camera pose (what the matching recovers: the rotation eq:psm5
         # needs, hdlr.calibration.matching.kinematic_camera_pose) and against the true camera
         # pose, which differs by the boom's bending rotation.
-        out["camera_rotation_error_deg"] = vc.rotation_angle_deg(
-            result.R_BC, logs.X_BT_measured[i].rotation())
-        out["true_camera_rotation_error_deg"] = vc.rotation_angle_deg(result.R_BC, R_true)
-        out["bending_rotation_deg"] = vc.rotation_angle_deg(
-            logs.X_BT_measured[i].rotation(), R_true)
+        out["camera_rotation_error_deg"] = math.degrees(rotation_angle(
+            result.R_BC, logs.X_BT_measured[i].rotation()))
+        out["true_camera_rotation_error_deg"] = math.degrees(rotation_angle(result.R_BC, R_true))
+        out["bending_rotation_deg"] = math.degrees(rotation_angle(
+            logs.X_BT_measured[i].rotation(), R_true))
     return out
 
 

@@ -12,13 +12,14 @@ from pathlib import Path
 
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
+from hdlr.consistency import ConsistencyConfig
+from hdlr.gma import GmaConfig
 from hdlr.scenario.crane import (
     CraneConfig, EncoderConfig, HydraulicsConfig, JointControlConfig, MoveConfig,
     ResolvedRateConfig, TrajectoryConfig, VisualizationConfig)
-from hdlr.scenario.task import (
-    CalibrationSection, CaseConfig, ConsistencyConfig, GmaConfig, PerceptionConfig,
-    SequencerConfig)
+from hdlr.scenario.task import CalibrationSection, CaseConfig, PerceptionConfig
 from hdlr.scenario.vision import CameraConfig, SceneConfig, odometry_camera
+from hdlr.sequencing import SequencerConfig
 
 SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = SCENARIOS_DIR / "default.yaml"

@@ -1,6 +1,6 @@
 """Scenario sections of the vision-based positioning task: the motion-based calibration phase,
-perception, the consistency checks, the GMA filter, the task sequencer and the campaign's case
-variation."""
+perception and the campaign's case variation. (The consistency checks, the GMA filter and the
+task sequencer read configs that live next to them: hdlr.consistency, hdlr.gma, hdlr.sequencing.)"""
 
 import dataclasses
 
@@ -77,76 +77,6 @@ class PerceptionConfig:
     # fast control tests; labelled as such in every output).
     odometry: str = "visual"
     oracle: OracleNoiseConfig = dataclasses.field(default_factory=OracleNoiseConfig)
-
-
-@dataclasses.dataclass
-class ConsistencyConfig:
-    """Physical plausibility checks on each estimate before it may reach the controller."""
-
-    # The slab stands upright: its 'up' axis (-y of O2) within this angle of base +z (deg).
-    upright_max_angle_deg: float = 20.0
-    # The slab faces the camera: its normal (+z of O2) within this angle of the optical axis (deg).
-    facing_max_angle_deg: float = 60.0
-    # Slab distance from the camera (m).
-    slab_distance_range: list[float] = dataclasses.field(default_factory=lambda: [0.3, 3.0])
-    # Largest change between consecutive accepted estimates of one object (m, deg).
-    max_jump: float = 0.10
-    max_jump_angle_deg: float = 15.0
-    # ... checked only against an accepted look at most this old (s): a stale or outlying last
-    # estimate would otherwise reject every later one (measured: a campaign case locked out).
-    jump_max_age_s: float = 1.0
-    # The peg rides on the wrist: its estimate must lie this close to the nominal mount (m, deg).
-    peg_mount_tolerance: float = 0.03
-    peg_mount_tolerance_deg: float = 8.0
-    # Distance between the two objects (m).
-    object_distance_range: list[float] = dataclasses.field(default_factory=lambda: [0.0, 2.5])
-
-
-@dataclasses.dataclass
-class GmaConfig:
-    # Weight of the newest estimate in the geometric moving average (1 = no filtering).
-    weight: float = 0.25
-    # A filter that saw no accepted estimate for this long restarts from the next one (s).
-    reset_after_s: float = 3.0
-
-
-@dataclasses.dataclass
-class SequencerConfig:
-    """The look-then-move task sequencer."""
-
-    # Hole k of the slab (index into hole_frames()); the largest (8 mm radial clearance).
-    hole_index: int = 3
-    # Depth offset z_o of eq:psm4: the tip stops this far in front of the hole (m).
-    depth_offset: float = 0.010
-    # Update period of the sequencer (s).
-    period_s: float = 0.05
-    # Time waited after a move has arrived before looking (s): the boom settles.
-    settle_time_s: float = 1.0
-    # Accepted estimates that must enter the filter after settling before a look is taken.
-    samples_per_look: int = 15
-    # A look during which one object has had no accepted estimate for this long aborts the task (s).
-    look_timeout_s: float = 6.0
-    # A look still short of its samples after this long aborts too (s): vision is not lost, but too
-    # many estimates are rejected for the filter to fill (measured: 1 case in 10 needed over 6 s).
-    look_max_s: float = 30.0
-    # Orientation: converged under this peg-axis error (deg); at most this many commands; after
-    # the last one the task goes on only under the acceptance angle (deg).
-    orientation_tolerance_deg: float = 0.25
-    max_orientation_commands: int = 4
-    orientation_accept_deg: float = 1.5
-    # Position: converged when the lateral and depth errors are under these (m).
-    lateral_tolerance: float = 0.0012
-    depth_tolerance: float = 0.006
-    max_position_commands: int = 8
-    # Largest motion one vision command may ask for; larger ones abort as unsafe (m, deg).
-    max_command_translation: float = 1.2
-    max_command_rotation_deg: float = 25.0
-    # Time for the calibrator to publish its result after the path (s).
-    calibration_timeout_s: float = 10.0
-    # Held after convergence, for the last-5-s metrics (s).
-    final_hold_s: float = 6.0
-    # The whole task aborts when not finished by then (s of simulated time).
-    task_timeout_s: float = 240.0
 
 
 @dataclasses.dataclass

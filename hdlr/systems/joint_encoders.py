@@ -1,9 +1,9 @@
 """Encoders of the active joints: what the control system knows of the crane."""
 
 import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
 
 from hdlr import _kernels
-from pydrake.systems.framework import BasicVector, LeafSystem
 
 
 class JointEncoders(LeafSystem):

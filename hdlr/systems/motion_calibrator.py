@@ -13,32 +13,7 @@ from hdlr.calibration.config import CalibrationConfig
 from hdlr.calibration.matching import calibrate
 from hdlr.calibration.result import CalibrationResult
 from hdlr.calibration.trajectory import DegenerateCalibrationError, PoseTrajectory
-from hdlr.systems.visual_odometry import VisualOdometryStatus
-
-
-@dataclasses.dataclass(frozen=True)
-class MotionCalibration:
-    """The calibrator's outcome.
-
-    `phase` is "idle" (nothing recorded yet), "recording", "calibrated" or "failed". `result` is
-    set only when calibrated: a failed calibration is never published, its reason is in
-    `failure_reason` and a method's own failed result, if it ran, in `rejected_result`. The
-    recorded trajectories are kept so that other methods can be run on the same data.
-    """
-
-    phase: str = "idle"
-    result: CalibrationResult | None = None
-    failure_reason: str = ""
-    rejected_result: CalibrationResult | None = None
-    vo: PoseTrajectory | None = None  # X_C0C(t) from visual odometry
-    tcp: PoseTrajectory | None = None  # X_BT(t) from the rigid kinematics
-    num_vo_frames_offered: int = 0
-    num_vo_failures: int = 0
-    calibration_time: float = float("nan")  # simulation time [s] at which it was computed
-
-    @property
-    def calibrated(self) -> bool:
-        return self.result is not None
+from hdlr.systems.messages import MotionCalibration, VisualOdometryStatus
 
 
 @dataclasses.dataclass(frozen=True)

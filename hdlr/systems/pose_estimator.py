@@ -16,44 +16,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
-
-@dataclasses.dataclass(frozen=True)
-class ObjectEstimate:
-    """One object's pose in the camera frame, or why there is none."""
-
-    obj_id: int
-    X_CO: RigidTransform | None  # None: no estimate
-    score: float = 0.0
-    reason: str = ""  # '' for a usable estimate; else "not detected: …", "rejected: …"
-    stamp: float = float("nan")  # time of the image it came from (s)
-    samples: int = 0  # filtered estimates: accepted samples in the filter since its last reset
-    note: str = ""  # filtered estimates: why the latest raw estimate was not used, if it was not
-
-    @property
-    def valid(self) -> bool:
-        return self.X_CO is not None and not self.reason
-
-    def __deepcopy__(self, memo):
-        return self  # immutable
-
-
-@dataclasses.dataclass(frozen=True)
-class EstimateSet:
-    """The estimates of every object from one image, published at `published` (s)."""
-
-    stamp: float = float("nan")  # image time (s); nan before the first estimate
-    published: float = float("nan")
-    source: str = "none"  # "oracle", "network", "oracle+checked+gma", …
-    estimates: tuple[ObjectEstimate, ...] = ()
-
-    def get(self, obj_id: int) -> ObjectEstimate:
-        for estimate in self.estimates:
-            if estimate.obj_id == obj_id:
-                return estimate
-        return ObjectEstimate(obj_id, None, reason="no estimate yet")
-
-    def __deepcopy__(self, memo):
-        return self  # immutable
+from hdlr.systems.messages import EstimateSet, ObjectEstimate
 
 
 @dataclasses.dataclass
@@ -206,12 +169,24 @@ class PoseEstimator(LeafSystem):
         # One handler for both schedules (it releases what is due, then captures on a capture
         # tick), so simultaneous events compute the same new state instead of overwriting.
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
-        offset = latency_s % period_s
-        if min(offset, period_s - offset) > 1e-9:
-            self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset, self._update)
+        if self.publication_offset_s > 0.0:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(
+                period_s, self.publication_offset_s, self._update)
         self.estimates_output = self.DeclareAbstractOutputPort(
             "estimates", lambda: Value(EstimateSet()), self._calc_estimates,
             {self.abstract_state_ticket(self._state)})
+
+    @property
+    def period_s(self) -> float:
+        return self._period
+
+    @property
+    def publication_offset_s(self) -> float:
+        """When, within each period, a new EstimateSet appears on ``estimates``: the latency
+        modulo the period (0 when it is a whole number of periods). A consumer that updates on
+        publication runs periodically at `period_s` with an offset strictly after this one."""
+        offset = self._latency % self._period
+        return offset if min(offset, self._period - offset) > 1e-9 else 0.0
 
     def _calc_estimates(self, context, output):
         output.set_value(context.get_abstract_state(int(self._state)).get_value().published)

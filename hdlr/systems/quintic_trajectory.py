@@ -8,18 +8,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from hdlr.kinematics import CraneKinematics, GoalRejected, check_goal
+from hdlr.systems.messages import GoalStatus
 from hdlr.trajectories import MotionLimits, QuinticSegment
-
-
-@dataclasses.dataclass(frozen=True)
-class GoalStatus:
-    """What became of the goals sent so far."""
-
-    accepted: int = 0
-    rejected: int = 0
-    last_rejection: str = ""  # reason of the latest rejected goal, empty if none
-    goal_time: float = float("nan")  # when the current motion started
-    arrival_time: float = float("nan")  # when it ends at rest
 
 
 @dataclasses.dataclass(frozen=True)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 from pydrake.common.value import Value
@@ -11,25 +10,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
-from hdlr.perception.odometry import (
-    OdometryState, VisualOdometryConfig, initial_odometry_state, odometry_step)
-
-
-@dataclasses.dataclass(frozen=True)
-class VisualOdometryStatus:
-    """What the odometry has done since it was last enabled."""
-
-    enabled: bool = False
-    num_frames: int = 0  # frames offered since enabled
-    num_failures: int = 0  # of those, frames that failed
-    last_success: bool = False  # whether the latest frame was tracked
-    last_reason: str = ""  # why the latest failed frame failed, empty if none has
-    frame_time: float = math.nan  # capture time [s] of the latest frame
-    X_C0C: RigidTransform = dataclasses.field(default_factory=RigidTransform)  # at frame_time
-
-    @property
-    def failure_fraction(self) -> float:
-        return self.num_failures / self.num_frames if self.num_frames else 0.0
+from hdlr.perception.odometry import OdometryState, VisualOdometryConfig, initial_odometry_state, odometry_step
+from hdlr.systems.messages import VisualOdometryStatus
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,149 @@
+"""Physical plausibility checks on the raw pose estimates before they may reach the controller.
+
+Each check returns '' when the estimate passes, else why not; `check_estimates` is the
+ConsistencyChecker's step over one published set. Estimates are the `ObjectEstimate` /
+`EstimateSet` messages of hdlr.systems.messages, read by attribute and changed with
+`dataclasses.replace` (this layer cannot import them).
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+
+from hdlr.alignment import is_finite_pose
+from hdlr.kinematics import direction_angle, rotation_angle
+
+
+# A scenario section, read by yaml_load_typed: its field types must stay real types here (no
+# `from __future__ import annotations` in this module).
+@dataclasses.dataclass
+class ConsistencyConfig:
+    """Physical plausibility checks on each estimate before it may reach the controller."""
+
+    # The slab stands upright: its 'up' axis (-y of O2) within this angle of base +z (deg).
+    upright_max_angle_deg: float = 20.0
+    # The slab faces the camera: its normal (+z of O2) within this angle of the optical axis (deg).
+    facing_max_angle_deg: float = 60.0
+    # Slab distance from the camera (m).
+    slab_distance_range: list[float] = dataclasses.field(default_factory=lambda: [0.3, 3.0])
+    # Largest change between consecutive accepted estimates of one object (m, deg).
+    max_jump: float = 0.10
+    max_jump_angle_deg: float = 15.0
+    # ... checked only against an accepted look at most this old (s): a stale or outlying last
+    # estimate would otherwise reject every later one (measured: a campaign case locked out).
+    jump_max_age_s: float = 1.0
+    # The peg rides on the wrist: its estimate must lie this close to the nominal mount (m, deg).
+    peg_mount_tolerance: float = 0.03
+    peg_mount_tolerance_deg: float = 8.0
+    # Distance between the two objects (m).
+    object_distance_range: list[float] = dataclasses.field(default_factory=lambda: [0.0, 2.5])
+
+
+def check_slab(X_CO2: RigidTransform, R_BC: RotationMatrix, config: ConsistencyConfig) -> str:
+    """Checks of the target alone: upright in the base, facing the camera, within range."""
+    if not is_finite_pose(X_CO2):
+        return "non-finite pose"
+    R = X_CO2.rotation().matrix()
+    up_B = R_BC.matrix() @ (-R[:, 1])  # O2 +y points down on an upright slab
+    tilt = math.degrees(direction_angle(up_B, [0.0, 0.0, 1.0]))
+    if tilt > config.upright_max_angle_deg:
+        return f"not upright: {tilt:.1f} deg from vertical > {config.upright_max_angle_deg:g}"
+    facing = math.degrees(direction_angle(R[:, 2], [0.0, 0.0, 1.0]))
+    if facing > config.facing_max_angle_deg:
+        return f"not facing the camera: normal {facing:.1f} deg off the optical axis"
+    distance = float(np.linalg.norm(X_CO2.translation()))
+    low, high = config.slab_distance_range
+    if not low <= distance <= high:
+        return f"distance {distance:.2f} m outside [{low:g}, {high:g}] m"
+    return ""
+
+
+def check_peg(X_CO1: RigidTransform, X_CO1_nominal: RigidTransform,
+              config: ConsistencyConfig) -> str:
+    """The peg is held by the wrist: its estimate must stay near the nominal mount."""
+    if not is_finite_pose(X_CO1):
+        return "non-finite pose"
+    offset = float(np.linalg.norm(X_CO1.translation() - X_CO1_nominal.translation()))
+    if offset > config.peg_mount_tolerance:
+        return f"{1e3 * offset:.0f} mm from its known mount > {1e3 * config.peg_mount_tolerance:.0f} mm"
+    angle = math.degrees(rotation_angle(X_CO1.rotation(), X_CO1_nominal.rotation()))
+    if angle > config.peg_mount_tolerance_deg:
+        return f"{angle:.1f} deg from its known mount > {config.peg_mount_tolerance_deg:g} deg"
+    return ""
+
+
+def check_jump(X_new: RigidTransform, X_previous: RigidTransform | None,
+               config: ConsistencyConfig) -> str:
+    """The largest change allowed between consecutive accepted estimates of one object."""
+    if X_previous is None:
+        return ""
+    jump = float(np.linalg.norm(X_new.translation() - X_previous.translation()))
+    if jump > config.max_jump:
+        return f"jumped {1e3 * jump:.0f} mm since the last look > {1e3 * config.max_jump:.0f} mm"
+    angle = math.degrees(rotation_angle(X_previous.rotation(), X_new.rotation()))
+    if angle > config.max_jump_angle_deg:
+        return f"turned {angle:.1f} deg since the last look > {config.max_jump_angle_deg:g} deg"
+    return ""
+
+
+def check_pair(X_CO1: RigidTransform, X_CO2: RigidTransform, config: ConsistencyConfig) -> str:
+    """The distance between the two objects."""
+    distance = float(np.linalg.norm(X_CO2.translation() - X_CO1.translation()))
+    low, high = config.object_distance_range
+    if not low <= distance <= high:
+        return f"objects {distance:.2f} m apart, outside [{low:g}, {high:g}] m"
+    return ""
+
+
+def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
+                    X_CO1_nominal: RigidTransform, peg_id: int, slab_id: int,
+                    config: ConsistencyConfig) -> tuple[object, dict, int]:
+    """Checks one published EstimateSet: (the checked set, the updated last accepted
+    {obj_id: (X_CO, stamp)}, how many estimates were rejected).
+
+    A rejected estimate keeps its pose for the logs and carries "rejected: <check>: <why>"; with
+    a non-finite X_BT every valid estimate is rejected (the upright check needs it).
+    """
+    source = f"{estimates.source}+checked"
+    if not is_finite_pose(X_BT):
+        out = tuple(dataclasses.replace(e, reason="rejected: non-finite X_BT_measured")
+                    if e.valid else e for e in estimates.estimates)
+        rejected = sum(e.valid for e in estimates.estimates)
+        return dataclasses.replace(estimates, source=source, estimates=out), dict(previous), rejected
+    reasons = {}
+    for estimate in estimates.estimates:
+        if not estimate.valid:
+            continue
+        X = estimate.X_CO
+        if not is_finite_pose(X):
+            reasons[estimate.obj_id] = "non-finite pose"
+            continue
+        if estimate.obj_id == slab_id:
+            why, label = check_slab(X, X_BT.rotation(), config), "slab"
+        elif estimate.obj_id == peg_id:
+            why, label = check_peg(X, X_CO1_nominal, config), "peg mount"
+        else:
+            why, label = "", ""
+        last = previous.get(estimate.obj_id)
+        if not why and last is not None and estimates.stamp - last[1] <= config.jump_max_age_s:
+            # Only against a recent look: an outlier that slipped through (or a move made
+            # while the object was not seen) must not lock every later estimate out.
+            why, label = check_jump(X, last[0], config), "jump"
+        if why:
+            reasons[estimate.obj_id] = f"{label}: {why}"
+    peg, slab = estimates.get(peg_id), estimates.get(slab_id)
+    if peg.valid and slab.valid and peg_id not in reasons and slab_id not in reasons:
+        why = check_pair(peg.X_CO, slab.X_CO, config)
+        if why:
+            reasons[slab_id] = f"pair: {why}"
+    out, previous = [], dict(previous)
+    for estimate in estimates.estimates:
+        if estimate.obj_id in reasons:
+            estimate = dataclasses.replace(estimate, reason=f"rejected: {reasons[estimate.obj_id]}")
+        elif estimate.valid:
+            previous[estimate.obj_id] = (estimate.X_CO, estimates.stamp)
+        out.append(estimate)
+    checked = dataclasses.replace(estimates, source=source, estimates=tuple(out))
+    return checked, previous, len(reasons)

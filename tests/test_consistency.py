@@ -1,0 +1,80 @@
+"""The plausibility checks and the ConsistencyChecker's step, without a simulator."""
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+
+from hdlr import consistency
+from hdlr.consistency import ConsistencyConfig
+from hdlr.systems.messages import EstimateSet, ObjectEstimate
+
+
+def _R(rpy_deg):
+    return RotationMatrix(RollPitchYaw(np.radians(rpy_deg)))
+
+
+def test_consistency_checks_name_the_failure():
+    c = ConsistencyConfig()
+    R_look = _R([-90, 0, -90])  # a camera looking along base +x, level
+    upright = RigidTransform(RotationMatrix(), [0, 0, 1.0])  # slab frame = camera frame
+    assert consistency.check_slab(upright, R_look, c) == ""
+    upside_down = RigidTransform(_R([0, 0, 180]), [0, 0, 1.0])
+    assert "upright" in consistency.check_slab(upside_down, R_look, c)
+    turned_away = RigidTransform(_R([0, 80, 0]), [0, 0, 1.0])
+    assert "facing" in consistency.check_slab(turned_away, R_look, c)
+    assert "distance" in consistency.check_slab(RigidTransform([0, 0, 5.0]), R_look, c)
+    nominal = RigidTransform([0, 0.1, 0.4])
+    assert consistency.check_peg(nominal, nominal, c) == ""
+    assert "mount" in consistency.check_peg(RigidTransform([0, 0.2, 0.4]), nominal, c)
+    assert "jumped" in consistency.check_jump(RigidTransform([0.2, 0, 1]), RigidTransform([0, 0, 1]), c)
+    assert consistency.check_jump(RigidTransform([0.01, 0, 1]), RigidTransform([0, 0, 1]), c) == ""
+    assert "apart" in consistency.check_pair(RigidTransform([0, 0, 0.4]), RigidTransform([0, 0, 3.5]), c)
+    nan = RigidTransform(RotationMatrix(), [np.nan, 0, 1])
+    assert "non-finite" in consistency.check_slab(nan, R_look, c)
+
+
+X_BT = RigidTransform(_R([-90, 0, -90]), [4.5, 0, 1.5])  # the camera looks along base +x
+X_CO1_NOMINAL = RigidTransform([0.0, 0.15, 0.45])
+SLAB = RigidTransform([0.0, 0.1, 1.0])
+
+
+def _set(stamp, peg, slab):
+    return EstimateSet(stamp, stamp + 0.3, "network", (
+        ObjectEstimate(1, peg, 0.9, "", stamp), ObjectEstimate(2, slab, 0.7, "", stamp)))
+
+
+def _check(estimates, previous=None, X_BT_measured=X_BT):
+    return consistency.check_estimates(estimates, previous or {}, X_BT_measured, X_CO1_NOMINAL,
+                                       1, 2, ConsistencyConfig())
+
+
+def test_check_estimates_accepts_remembers_and_labels():
+    checked, previous, rejected = _check(_set(0.3, X_CO1_NOMINAL, SLAB))
+    assert rejected == 0 and checked.get(1).valid and checked.get(2).valid
+    assert (checked.stamp, checked.published, checked.source) == (0.3, 0.6, "network+checked")
+    assert previous[2][0].IsExactlyEqualTo(SLAB) and previous[2][1] == 0.3
+    # A jump against the last accepted look is rejected and not remembered.
+    jump = RigidTransform([0.3, 0.1, 1.0])
+    checked, after, rejected = _check(_set(0.6, X_CO1_NOMINAL, jump), previous)
+    assert rejected == 1 and checked.get(2).reason.startswith("rejected: jump: jumped 300 mm")
+    assert checked.get(2).X_CO is not None and after[2] == previous[2]
+    # ... but not against a look older than jump_max_age_s.
+    checked, _, rejected = _check(_set(2.0, X_CO1_NOMINAL, jump), previous)
+    assert rejected == 0 and checked.get(2).valid
+    # The pair check names the slab; the peg stays accepted.
+    far = RigidTransform([0.0, 0.1, 2.99])
+    far_peg = RigidTransform([0.0, 0.15, 0.45 - 0.02])
+    config = ConsistencyConfig(object_distance_range=[0.0, 1.0])
+    checked, _, rejected = consistency.check_estimates(
+        _set(0.3, far_peg, far), {}, X_BT, X_CO1_NOMINAL, 1, 2, config)
+    assert rejected == 1 and checked.get(1).valid
+    assert checked.get(2).reason.startswith("rejected: pair: objects")
+
+
+def test_check_estimates_without_kinematics_rejects_every_valid_estimate():
+    estimates = EstimateSet(0.3, 0.6, "oracle", (
+        ObjectEstimate(1, X_CO1_NOMINAL, 1.0, "", 0.3),
+        ObjectEstimate(2, None, 0.0, "not detected: dropout", 0.3)))
+    checked, previous, rejected = _check(estimates, X_BT_measured=RigidTransform([np.nan, 0, 0]))
+    assert rejected == 1 and previous == {}
+    assert checked.get(1).reason == "rejected: non-finite X_BT_measured"
+    assert checked.get(2).reason == "not detected: dropout"

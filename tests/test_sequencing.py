@@ -1,0 +1,164 @@
+"""The look-then-move logic as plain function calls with made-up inputs: no simulator."""
+
+import dataclasses
+import types
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from hdlr.calibration.path import CalibrationPathConfig, CalibrationPathExecutor, CalibrationSequencerConfig
+from hdlr.sequencing import GoalCommand, Look, LookThenMove, SequencerConfig, SequencerState
+from hdlr.systems.messages import CalibrationPathStatus, EstimateSet, GoalStatus, ObjectEstimate, SequencerStatus
+
+X_BT = RigidTransform(RollPitchYaw(np.radians([-90, 0, -90])), [4.5, 0.0, 1.5])
+X_CO1 = RigidTransform([0.0, 0.1, 0.5])
+X_O2HK = RigidTransform([0.09, 0.07, 0.0])
+CONFIG = SequencerConfig(settle_time_s=0.5, samples_per_look=3)
+EXECUTION = CalibrationSequencerConfig(lead_time_s=0.2, settle_time_s=0.3, reference_period_s=0.1)
+
+
+def _logic(config=CONFIG, path=CalibrationPathConfig(segment_durations=[1.0, 1.0])):
+    return LookThenMove(config, X_O2HK, 1, 2, CalibrationPathExecutor(path, EXECUTION))
+
+
+def _initial(logic, t=0.0, X=X_BT):
+    default = SequencerState(SequencerStatus(), GoalCommand(RigidTransform()), Look(),
+                             CalibrationPathStatus())
+    return dataclasses.replace(default, **logic.initialize(default, t, X))
+
+
+def _apply(state, changes):
+    return dataclasses.replace(state, **changes)
+
+
+def _estimates(t, samples, X_CO2):
+    return EstimateSet(t, t, "test", (ObjectEstimate(1, X_CO1, 1.0, "", t, samples),
+                                      ObjectEstimate(2, X_CO2, 1.0, "", t, samples)))
+
+
+def test_start_holds_the_measured_pose_and_waits_for_it_as_a_goal():
+    logic = _logic()
+    state = _initial(logic, 0.0)
+    assert state.status.step == "awaiting_goal" and state.goal.X_BT_ref.IsExactlyEqualTo(X_BT)
+    assert dict(state.status.phase_start) == {"orientation": 0.0}
+    # Nothing from the trajectory yet: nothing changes.
+    assert logic.step(state, 0.05, EstimateSet(), X_BT, GoalStatus(), None) == {}
+    taken = GoalStatus(accepted=1, goal_time=0.001, arrival_time=0.001)
+    changes = logic.step(state, 0.05, EstimateSet(), X_BT, taken, None)
+    assert set(changes) == {"status", "goal"}
+    assert changes["status"].step == "moving" and changes["goal"].arrival_time == 0.001
+    bad = _initial(logic, 0.0, RigidTransform([np.nan, 0, 0]))
+    assert bad.status.phase == "aborted" and "non-finite X_BT_measured at start" in bad.status.reason
+
+
+def test_a_rejected_goal_aborts_with_the_trajectory_reason():
+    logic = _logic()
+    state = _initial(logic)
+    changes = logic.step(state, 0.05, EstimateSet(), X_BT,
+                         GoalStatus(rejected=1, last_rejection="beyond the joint limits"), None)
+    assert changes["status"].phase == "aborted"
+    assert changes["status"].reason == "goal rejected by the trajectory: beyond the joint limits"
+
+
+def test_a_look_starts_after_settling_and_waits_for_fresh_samples():
+    logic = _logic()
+    state = _initial(logic)
+    state = _apply(state, {"status": dataclasses.replace(state.status, step="moving"),
+                           "goal": dataclasses.replace(state.goal, arrival_time=1.0)})
+    X_CO2 = RigidTransform([0.0, 0.0, 1.0])
+    assert logic.step(state, 0.9, _estimates(0.9, 4, X_CO2), X_BT, GoalStatus(), None) == {}
+    state = _apply(state, logic.step(state, 1.0, _estimates(0.9, 4, X_CO2), X_BT, GoalStatus(), None))
+    assert state.status.step == "settling"
+    assert logic.step(state, 1.45, _estimates(1.2, 5, X_CO2), X_BT, GoalStatus(), None) == {}
+    state = _apply(state, logic.step(state, 1.5, _estimates(1.5, 6, X_CO2), X_BT, GoalStatus(), None))
+    assert state.status.step == "looking" and state.look == Look(1.5, ((1, 6), (2, 6)))
+    # Two new samples are not enough (3 per look): it holds and says why, once.
+    changes = logic.step(state, 2.1, _estimates(2.1, 8, X_CO2), X_BT, GoalStatus(), None)
+    assert set(changes) == {"status"} and "waiting for vision" in changes["status"].note
+    state = _apply(state, changes)
+    assert logic.step(state, 2.15, _estimates(2.1, 8, X_CO2), X_BT, GoalStatus(), None) == {}
+
+
+def _converged_look(logic, t):
+    """A look whose slab is aligned with the peg (orientation converged)."""
+    state = _initial(logic)
+    state = _apply(state, {"status": dataclasses.replace(state.status, step="looking"),
+                           "look": Look(t - 1.0, ((1, 0), (2, 0)))})
+    X_CO2 = X_CO1 @ RigidTransform([0.05, 0.0, 0.5])  # same orientation: converged
+    return state, _estimates(t, 3, X_CO2)
+
+
+def test_orientation_done_starts_the_path_and_its_segments_count_as_commands():
+    logic = _logic()
+    state, estimates = _converged_look(logic, 5.0)
+    changes = logic.step(state, 5.0, estimates, X_BT, GoalStatus(accepted=1), None)
+    assert set(changes) == {"status", "goal", "path"}
+    state = _apply(state, changes)
+    assert state.status.phase == "calibration" and state.status.step == "path"
+    assert state.path.phase == "recording" and state.path.start_time == 5.0
+    assert state.goal.X_BT_ref.IsExactlyEqualTo(X_BT)  # at rest on the measured pose
+    # lead_time_s later the first segment begins (one command) and streams from the start pose.
+    assert logic.step(state, 5.15, estimates, X_BT, GoalStatus(accepted=1), None) == {}
+    state = _apply(state, logic.step(state, 5.2, estimates, X_BT, GoalStatus(accepted=1), None))
+    assert state.path.phase == "moving" and state.status.count("calibration") == 1
+    assert state.status.command_times == (("calibration", 5.2),)
+    state = _apply(state, logic.step(state, 5.7, estimates, X_BT, GoalStatus(accepted=2), None))
+    moved = state.goal.X_BT_ref.translation() - X_BT.translation()
+    assert 0.0 < np.linalg.norm(moved) < 0.05 and state.goal.X_BT_ref is state.path.X_BT_ref
+
+
+def test_path_failure_and_unsafe_paths_abort():
+    logic = _logic()
+    state, estimates = _converged_look(logic, 5.0)
+    state = _apply(state, logic.step(state, 5.0, estimates, X_BT, GoalStatus(accepted=1), None))
+    state = _apply(state, logic.step(state, 5.2, estimates, X_BT, GoalStatus(accepted=1), None))
+    rejected = GoalStatus(accepted=1, rejected=1, last_rejection="outside the workspace")
+    changes = logic.step(state, 5.3, estimates, X_BT, rejected, None)
+    assert changes["status"].phase == "aborted"
+    assert changes["status"].reason == ("calibration path failed: waypoint 1 rejected: "
+                                        "outside the workspace")
+    timid = _logic(dataclasses.replace(CONFIG, max_command_translation=0.1))  # 0.2 m segment
+    state, estimates = _converged_look(timid, 5.0)
+    changes = timid.step(state, 5.0, estimates, X_BT, GoalStatus(accepted=1), None)
+    assert changes["status"].phase == "aborted" and changes["status"].unsafe_refused == 1
+    assert "unsafe command refused: calibration path: goal 0.20 m away" in changes["status"].reason
+
+
+def test_after_the_calibration_the_crane_settles_before_a_fresh_look():
+    logic = _logic()
+    state, estimates = _converged_look(logic, 5.0)
+    state = _apply(state, {
+        "status": dataclasses.replace(state.status, phase="calibration", step="calibrating"),
+        "goal": dataclasses.replace(state.goal, arrival_time=8.0),
+        "path": CalibrationPathStatus(phase="done", end_time=8.3)})
+    changes = logic.step(state, 8.35, estimates, X_BT, GoalStatus(), None)
+    assert changes["status"].note == "holding: waiting for the calibration result"
+    timeout = logic.step(state, 8.3 + CONFIG.calibration_timeout_s + 0.05, estimates, X_BT,
+                         GoalStatus(), None)
+    assert "calibration: no result 10 s after the path" in timeout["status"].reason
+    failed = types.SimpleNamespace(success=False, failure_reason="residual 7 mm")
+    changes = logic.step(state, 8.35, estimates, X_BT, GoalStatus(), failed)
+    assert changes["status"].reason == "calibration failed: residual 7 mm"
+    result = types.SimpleNamespace(success=True, R_BC=X_BT.rotation())
+    state = _apply(state, logic.step(state, 8.35, estimates, X_BT, GoalStatus(), result))
+    assert state.status.phase == "position" and state.status.step == "settling"
+    assert state.status.calibration is result
+    # The look waits for the settle time after the last arrival and counts from then.
+    assert logic.step(state, 8.45, _estimates(8.4, 20, X_CO1), X_BT, GoalStatus(), None) == {}
+    state = _apply(state, logic.step(state, 8.5, _estimates(8.4, 21, X_CO1), X_BT,
+                                     GoalStatus(), None))
+    assert state.status.step == "looking" and state.look == Look(8.5, ((1, 21), (2, 21)))
+
+
+def test_finished_task_changes_nothing():
+    logic = _logic()
+    state = _initial(logic, 0.0, RigidTransform([np.nan, 0, 0]))
+    assert logic.step(state, 1.0, EstimateSet(), X_BT, GoalStatus(accepted=1), None) == {}
+
+
+@pytest.mark.parametrize("bad", [RigidTransform([np.inf, 0, 0])])
+def test_non_finite_kinematics_aborts(bad):
+    logic = _logic()
+    changes = logic.step(_initial(logic), 0.05, EstimateSet(), bad, GoalStatus(), None)
+    assert changes["status"].reason == "non-finite X_BT_measured: holding"

@@ -9,7 +9,7 @@ import json
 import time
 from pathlib import Path
 
-from hdlr.commands.campaign import campaign_table, make_cases, run_campaign
+from hdlr.experiments.campaign import campaign_table, make_cases, run_campaign
 from hdlr.scenario import load_scenario
 
 FLOORS = {"T3 X [mm]": 1.5, "T3 Y [mm]": 1.5, "T3 Z [mm]": 5.0, "true lat [mm]": 2.0,
@@ -28,7 +28,7 @@ def main():
     if args.estimator:
         base.perception.estimator = args.estimator
     start = time.perf_counter()
-    rows = run_campaign(make_cases(base, args.cases, args.seed), args.workers)
+    rows = run_campaign(make_cases(base, args.cases, args.seed), workers=args.workers)
     wall = time.perf_counter() - start
     table, mean = campaign_table(rows)
     successes = sum(bool(r.get("success")) for r in rows)

@@ -1,5 +1,5 @@
-"""One short end-to-end case with the oracle estimator and the real visual odometry, and the
-campaign's table and cases.
+"""One short end-to-end case with the oracle estimator and the real visual odometry (the
+campaign's cases and table: test_campaign.py).
 
 Faults (lost vision, rejected estimates and goals, failed calibration, NaN) are injected into the
 systems alone in test_task_sequencer.py, test_consistency_checker.py and
@@ -7,10 +7,8 @@ test_pose_estimator_system.py, where they take milliseconds rather than a simula
 
 import json
 
-import numpy as np
 import pytest
 
-from hdlr.commands.campaign import campaign_table, make_cases
 from hdlr.experiments.positioning import run_case
 from hdlr.scenario import load_scenario
 
@@ -59,28 +57,6 @@ def test_plots_and_report(case, tmp_path):
     write_report(summary, files, tmp_path)
     assert {"exp_roterror.png", "exp_poserror.png", "gma.png"} <= set(files)
     assert "oracle" in (tmp_path / "report.md").read_text()
-
-
-def test_campaign_cases_vary_and_repeat():
-    base = load_scenario(data=SMALL)
-    a = make_cases(base, 3, seed=5)
-    b = make_cases(base, 3, seed=5)
-    assert [c.scene.objects.p_WO2 for c in a] == [c.scene.objects.p_WO2 for c in b]
-    assert len({tuple(c.scene.objects.p_WO2) for c in a}) == 3
-    x, y, z = np.array([c.scene.objects.p_WO2 for c in a]).T
-    assert np.all((base.case.slab_x_range[0] <= x) & (x <= base.case.slab_x_range[1]))
-
-
-def test_campaign_table_format():
-    row = {"case": 1, "success": True, "table1_orientation_error_deg": [0.5, 0.4, 3.0],
-           "table2_calibration": {"residual_mean_abs_mm": [0.2, 0.3, 0.4]},
-           "table3_position_error_mm": [1.0, 1.2, 4.0], "true_lateral_error_mm": 0.8,
-           "true_depth_error_mm": 1.0, "true_orientation_error_deg": 0.2,
-           "phases": {"orientation": {"commands": 2}}}
-    failed = {"case": 2, "success": False, "phase": "error", "reason": "boom"}
-    table, mean = campaign_table([row, failed])
-    assert "| **mean** |" in table and "| paper |" in table and "NO: boom" in table
-    assert mean["T3 X [mm]"] == pytest.approx(1.0) and mean["success"] == "1/2"
 
 
 def test_oracle_odometry_is_labelled_and_unknown_odometry_refused():

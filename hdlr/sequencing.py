@@ -228,10 +228,7 @@ class LookThenMove:
 
     def _start_calibration(self, s, t, X_BT):
         s = self._next_phase(s, t, "calibration")
-        try:  # from the measured pose, as `hdlr calibrate` does
-            path = self.path.start(s.path, t, X_BT)
-        except ValueError as error:
-            return self._abort(s, t, f"calibration path: {error}")
+        path = self.path.start(s.path, t, X_BT)  # from the measured pose, as `hdlr calibrate`
         # Every goal within the per-command limits: check the whole path before it starts.
         previous = s.goal.X_BT_ref
         for waypoint in path.waypoints:

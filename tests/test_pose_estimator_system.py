@@ -85,3 +85,9 @@ def test_faulty_estimator_gives_no_estimate_with_reason():
     assert "score 0.10 below 0.30" in out.get(2).reason
     out = _simulate(PoseEstimator(_Broken("empty"), [1, 2], 0.3, 0.0), POSES, 0.0)
     assert out.get(2).reason == "not detected"
+
+
+@pytest.mark.parametrize("latency, offset", [(0.0, 0.0), (0.306, 0.006), (0.1, 0.1), (0.6, 0.0)])
+def test_publication_offset_is_the_latency_within_a_period(latency, offset):
+    dut = PoseEstimator(_oracle(), [1, 2], 0.3, latency)
+    assert dut.publication_offset_s == pytest.approx(offset, abs=1e-12)

@@ -177,10 +177,6 @@ class PoseEstimator(LeafSystem):
             {self.abstract_state_ticket(self._state)})
 
     @property
-    def period_s(self) -> float:
-        return self._period
-
-    @property
     def publication_offset_s(self) -> float:
         """When, within each period, a new EstimateSet appears on ``estimates``: the latency
         modulo the period (0 when it is a whole number of periods). A consumer that updates on

@@ -179,7 +179,8 @@ def summarize(records: list, diameter: float, width: int, symmetric: bool) -> di
     mssd = np.array([r["mssd"] if r["ok"] else inf for r in records])
     mspd = np.array([r["mspd"] if r["ok"] else inf for r in records])
     add = np.array([(r["adds"] if symmetric else r["add"]) if r["ok"] else inf for r in records])
-    out = {"targets": n, "estimates": len(ok), "no_estimate_reasons": _count(r["reason"] for r in records if not r["ok"]),
+    out = {"targets": n, "estimates": len(ok),
+           "no_estimate_reasons": _count(r["reason"] for r in records if not r["ok"]),
            "edge_refined": sum(bool(r.get("edge_refined")) for r in ok),
            "depth_refined": sum(bool(r.get("depth_refined")) for r in ok)}
     if n == 0:

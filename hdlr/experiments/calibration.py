@@ -8,23 +8,21 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from pydrake.math import RigidTransform
 
-from hdlr.calibration.matching import METHODS, kinematic_camera_pose, rotation_error_deg
+from hdlr.calibration.matching import METHODS, kinematic_camera_pose
 from hdlr.calibration.result import CalibrationResult
 from hdlr.diagrams.calibration_diagram import make_calibration_diagram
 from hdlr.experiments.loggers import pose_from_vector
 from hdlr.experiments.plots import plot_calibration
 from hdlr.experiments.report import print_calibration_summary
 from hdlr.experiments.simulate import simulate
+from hdlr.kinematics import rotation_angle
 from hdlr.scenario import Scenario
+from hdlr.systems.messages import MotionCalibration, VisualOdometryStatus
 from hdlr.systems.motion_calibrator import calibrate_recording
-
-if TYPE_CHECKING:  # annotations only
-    from hdlr.systems.messages import MotionCalibration, VisualOdometryStatus
 
 # Steps of the simulation between checks whether the path is over and the calibrator answered.
 STEP_S = 0.1
@@ -130,7 +128,7 @@ def _vo_drift(run: CalibrationRun) -> dict:
         X_BC_true, _ = _truth_at(run, vo.times[k])
         X_true = X_C0B @ X_BC_true
         position.append(np.linalg.norm(vo.p[k] - X_true.translation()))
-        rotation.append(rotation_error_deg(X_true.rotation(), vo.pose(k).rotation()))
+        rotation.append(math.degrees(rotation_angle(X_true.rotation(), vo.pose(k).rotation())))
     travelled = np.sum(np.linalg.norm(np.diff(vo.p, axis=0), axis=1))
     return {"vo_drift_mm": 1e3 * float(position[-1]), "vo_drift_max_mm": 1e3 * float(max(position)),
             "vo_drift_deg": float(rotation[-1]), "vo_drift_max_deg": float(max(rotation)),
@@ -148,9 +146,10 @@ def method_summary(result: CalibrationResult | None, reason: str,
         # Table 2: |mapped VO position - nearest point of the encoder TCP path| per base axis.
         "table2_mean_abs_mm": (1e3 * result.residual_mean_abs).tolist(),
         "table2_max_abs_mm": (1e3 * result.residual_max_abs).tolist(),
-        "camera_rotation_error_deg": rotation_error_deg(X_BC0_kinematic.rotation(), result.R_BC),
-        "camera_rotation_error_vs_true_X_BC_deg": rotation_error_deg(X_BC0_true.rotation(),
-                                                                     result.R_BC),
+        "camera_rotation_error_deg": math.degrees(rotation_angle(X_BC0_kinematic.rotation(),
+                                                                 result.R_BC)),
+        "camera_rotation_error_vs_true_X_BC_deg": math.degrees(rotation_angle(
+            X_BC0_true.rotation(), result.R_BC)),
         "matching_time_ms": result.matching_time_ms,
         "iterations": result.iterations,
     }
@@ -182,8 +181,8 @@ def summarize_calibration(scenario: Scenario, run: CalibrationRun, path_status,
     X_BC0_true, X_BT0_measured = _truth_at(run, outcome.vo.times[0])
     # The camera is the tcp frame of the bending crane: X_BC_true = X_BT_true.
     X_BC0_kinematic = kinematic_camera_pose(X_BT0_measured, X_BC0_true, X_BC0_true)
-    summary["bending_rotation_at_start_deg"] = rotation_error_deg(X_BC0_true.rotation(),
-                                                                  X_BT0_measured.rotation())
+    summary["bending_rotation_at_start_deg"] = math.degrees(rotation_angle(
+        X_BC0_true.rotation(), X_BT0_measured.rotation()))
     methods = {name: method_summary(run.results.get(name), run.failures.get(name, ""),
                                     X_BC0_true, X_BC0_kinematic) for name in run.results}
     summary["methods"] = methods

@@ -109,7 +109,10 @@ def _in_this_process(function, queue, attempts, on_retry):
 def _worker_main(connection) -> None:
     """A worker process: runs the jobs it receives, one at a time, until it receives None."""
     while True:
-        message = connection.recv()
+        try:
+            message = connection.recv()
+        except EOFError:  # the parent is gone
+            return
         if message is None:
             return
         function, args = message

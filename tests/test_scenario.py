@@ -33,3 +33,34 @@ def test_yaml_overrides_defaults():
     assert scenario.random_seed == 7
     assert scenario.encoder.noise_std_rad == 0.0
     assert scenario.crane.flexible  # untouched default
+
+
+def test_overrides_apply_in_order_on_top_of_the_file(tmp_path):
+    path = tmp_path / "case.yaml"
+    path.write_text("random_seed: 3\nsequencer: {hole_index: 1, samples_per_look: 7}\n")
+    scenario = load_scenario(path, data=["sequencer: {hole_index: 2}", "sequencer: {hole_index: 0}"])
+    assert scenario.random_seed == 3 and scenario.sequencer.samples_per_look == 7
+    assert scenario.sequencer.hole_index == 0
+    with pytest.raises(ValueError, match="override.*holes"):
+        load_scenario(data="sequencer: {holes: 2}")
+
+
+def test_default_yaml_is_the_dataclass_defaults_where_it_says_nothing_else():
+    # Building from Scenario() and from default.yaml must not differ silently: default.yaml only
+    # restates defaults (a value there that differs from the dataclasses would make
+    # load_scenario() and Scenario() two different cases).
+    assert load_scenario() == Scenario()
+
+
+def test_command_line_scenario_options(tmp_path):
+    import argparse
+
+    from hdlr.commands.scenario_args import add_scenario_arguments, scenario_from_args
+
+    parser = argparse.ArgumentParser()
+    add_scenario_arguments(parser, task=True)
+    args = parser.parse_args(["--scenario-text", "{sequencer: {hole_index: 1}, random_seed: 4}",
+                              "--hole", "2", "--estimator", "oracle", "--odometry", "oracle"])
+    scenario = scenario_from_args(args)
+    assert scenario.random_seed == 4 and scenario.sequencer.hole_index == 2  # shorthands last
+    assert scenario.perception.estimator == "oracle" and scenario.perception.odometry == "oracle"

@@ -58,6 +58,7 @@ class ConsistencyChecker(LeafSystem):
         self._checked = self.DeclareAbstractState(Value(EstimateSet()))
         self._last_accepted = self.DeclareAbstractState(Value(_LastAccepted()))
         self._rejected = self.DeclareDiscreteState(1)
+        self.period_s = period_s  # the update period, for wiring checks
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._update)
         self.estimates_output = self.DeclareStateOutputPort("estimates", self._checked)
         self.rejected_count_output = self.DeclareStateOutputPort("rejected_count", self._rejected)

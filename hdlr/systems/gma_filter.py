@@ -41,6 +41,7 @@ class GmaFilter(LeafSystem):
         initial = EstimateSet(estimates=tuple(
             ObjectEstimate(i, None, reason="no estimate yet") for i in self._obj_ids))
         self._filtered = self.DeclareAbstractState(Value(initial))
+        self.period_s = period_s  # the update period, for wiring checks
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._update)
         self.estimates_output = self.DeclareStateOutputPort("estimates", self._filtered)
 

@@ -57,6 +57,7 @@ class VisualOdometry(LeafSystem):
         self.enabled_input = self.DeclareVectorInputPort("enabled", 1)
         self._state = self.DeclareAbstractState(
             Value(_State(initial_odometry_state(), VisualOdometryStatus())))
+        self.period_s = period  # the update period, for wiring checks
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
         self.X_C0C_output = self.DeclareAbstractOutputPort(
             "X_C0C", lambda: Value(RigidTransform()), self._calc_X_C0C,

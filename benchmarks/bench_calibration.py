@@ -21,8 +21,9 @@ import time
 import numpy as np
 
 from hdlr.calibration.config import CalibrationConfig
-from hdlr.calibration.matching import METHODS, calibrate, rotation_error_deg
+from hdlr.calibration.matching import METHODS, calibrate
 from hdlr.calibration.synthetic import SyntheticCalibrationConfig, make_synthetic_case
+from hdlr.kinematics import rotation_angle
 
 SCENARIOS = {
     # Realistic VO noise (0.3 mm, 0.05°), 2° mounting error, 0.5° bending.
@@ -53,8 +54,8 @@ def run(seeds: int) -> dict:
                 case = make_synthetic_case(np.random.default_rng(seed), scenario)
                 result = calibrate(case.vo, case.tcp, config, method)
                 successes += result.success
-                rotation.append(rotation_error_deg(result.R_BC, case.X_BC0_kinematic.rotation()))
-                rotation_true.append(rotation_error_deg(result.R_BC, case.X_BC0_true.rotation()))
+                rotation.append(math.degrees(rotation_angle(result.R_BC, case.X_BC0_kinematic.rotation())))
+                rotation_true.append(math.degrees(rotation_angle(result.R_BC, case.X_BC0_true.rotation())))
                 position.append(1e3 * np.linalg.norm(
                     result.X_BC0.translation() - case.X_BC0_kinematic.translation()))
                 residual.append(1e3 * result.residual_mean_abs)

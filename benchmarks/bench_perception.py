@@ -160,8 +160,8 @@ def main():
     load_after = os.getloadavg()[0]
     for r in results:
         stages = ", ".join(f"{k} {v:.1f}" for k, v in r["stage_median_ms"].items())
-        print(f"threads {r['threads']} {r['mode']:22s}: median {1000 * r['median_s']:.0f} ms, min {1000 * r['min_s']:.0f} ms "
-              f"per look ({r['looks']} looks); stage medians (ms): {stages}")
+        print(f"threads {r['threads']} {r['mode']:22s}: median {1000 * r['median_s']:.0f} ms, "
+              f"min {1000 * r['min_s']:.0f} ms per look ({r['looks']} looks); stage medians (ms): {stages}")
     print(f"load average (1 min) {load_before:.2f} before, {load_after:.2f} after, {os.cpu_count()} CPUs")
     report = {"benchmark": "one look: detector + peg and slab pose networks + PnP-RANSAC (+ edge refinement, "
                            "+ depth refinement), 1280x720; modes interleaved image by image",

@@ -70,14 +70,14 @@ def rotation_angle(R_BA, R_BD) -> float:
     R_BA, R_BD = (R.matrix() if isinstance(R, RotationMatrix) else np.asarray(R)
                   for R in (R_BA, R_BD))
     cos_angle = 0.5 * (np.trace(R_BD @ R_BA.T) - 1.0)
-    return float(math.acos(min(1.0, max(-1.0, cos_angle))))
+    return math.acos(float(np.clip(cos_angle, -1.0, 1.0)))  # np.clip keeps a NaN a NaN
 
 
 def direction_angle(a, b) -> float:
     """Angle between two directions (rad); neither needs unit length."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    cos_angle = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)))
-    return math.acos(min(1.0, max(-1.0, cos_angle)))
+    cos_angle = np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return math.acos(float(np.clip(cos_angle, -1.0, 1.0)))
 
 
 _I3 = np.eye(3)

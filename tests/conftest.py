@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from hdlr.scenario import load_scenario
 from hdlr.kinematics import hiab033_kinematics
+from hdlr.scenario import load_scenario
 
 
 @pytest.fixture

@@ -8,17 +8,17 @@ from pydrake.math import RigidTransform, RotationMatrix
 
 from hdlr.calibration.config import CalibrationConfig
 from hdlr.calibration.hybrid_mixture import register_hybrid_mixture
-from hdlr.calibration.matching import (
-    METHODS, calibrate, kinematic_camera_pose, rotation_error_deg)
+from hdlr.calibration.matching import METHODS, calibrate, kinematic_camera_pose
 from hdlr.calibration.synthetic import SyntheticCalibrationConfig, make_synthetic_case
 from hdlr.calibration.trajectory import DegenerateCalibrationError, PoseTrajectory
+from hdlr.kinematics import rotation_angle
 
 CONFIG = CalibrationConfig()
 SEEDS = range(5)
 
 
 def _errors(result, case):
-    rotation = rotation_error_deg(result.R_BC, case.X_BC0_kinematic.rotation())
+    rotation = math.degrees(rotation_angle(result.R_BC, case.X_BC0_kinematic.rotation()))
     position = np.linalg.norm(result.X_BC0.translation() - case.X_BC0_kinematic.translation())
     return rotation, position
 

@@ -10,7 +10,12 @@ from pydrake.systems.framework import DiagramBuilder
 from hdlr.diagrams.camera import add_rgbd_sensor
 from hdlr.diagrams.scene import add_renderer
 from hdlr.scenario.vision import (
-    CameraConfig, SceneConfig, camera_config_for_size, odometry_camera, pose_estimation_camera)
+    CameraConfig,
+    SceneConfig,
+    camera_config_for_size,
+    odometry_camera,
+    pose_estimation_camera,
+)
 
 
 def test_streams_have_the_documented_fields_of_view():
@@ -37,7 +42,8 @@ def _render(config, geometry):
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
     add_renderer(scene_graph, SceneConfig())
     for k, (X_CG, shape, label) in enumerate(geometry):
-        gid = scene_graph.RegisterGeometry(plant.get_source_id(), scene_graph.world_frame_id(), GeometryInstance(X_CG, shape, f"g{k}"))
+        gid = scene_graph.RegisterGeometry(plant.get_source_id(), scene_graph.world_frame_id(),
+                                           GeometryInstance(X_CG, shape, f"g{k}"))
         properties = PerceptionProperties()
         properties.AddProperty("label", "id", RenderLabel(label))
         properties.AddProperty("phong", "diffuse", Rgba(0.5, 0.5, 0.5, 1.0))

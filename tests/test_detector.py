@@ -3,12 +3,17 @@
 import numpy as np
 import torch
 
-torch.set_num_threads(1)  # the machine is shared; more threads only wait for each other
-
 from hdlr.perception.detector import (
-    CenterNetDetector, DetectorConfig, decode_detections, detection_targets, detector_loss, make_detector,
+    CenterNetDetector,
+    DetectorConfig,
+    decode_detections,
+    detection_targets,
+    detector_loss,
+    make_detector,
     prepare_image,
 )
+
+torch.set_num_threads(1)  # the machine is shared; more threads only wait for each other
 
 
 def _as_outputs(heatmap, offset, size):

@@ -8,7 +8,7 @@ import pytest
 from hdlr.models.objects import BOP_MODELS_DIR
 from hdlr.perception.bop import load_ply
 from hdlr.perception.edge_models import object_edges
-from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, refine_pose_with_edges
+from hdlr.perception.edge_refinement import MaskSampler, refine_pose_with_edges
 from hdlr.perception.surface_codes import ModelRaycaster
 
 K = np.array([[640.0, 0, 639.5], [0, 640.0, 359.5], [0, 0, 1]])

@@ -96,6 +96,9 @@ def test_rotation_and_direction_angles_of_made_up_rotations():
     assert direction_angle([1, 0, 0], [0, 3, 0]) == pytest.approx(math.pi / 2)
     assert direction_angle([1, 1, 0], [2, 2, 0]) == pytest.approx(0.0, abs=1e-7)
     assert direction_angle([0, 0, 1], [0, 0, -0.5]) == pytest.approx(math.pi)
+    # A NaN in gives a NaN out (a clamp to [-1, 1] by min/max would turn it into pi).
+    assert math.isnan(rotation_angle(np.full((3, 3), np.nan), R_a))
+    assert math.isnan(direction_angle([np.nan, 0.0, 0.0], [1.0, 0.0, 0.0]))
 
 
 def test_ik_recovers_a_made_up_configuration(kinematics, q_home):

@@ -1,12 +1,13 @@
 import dataclasses
+import math
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from hdlr.calibration.config import CalibrationConfig
-from hdlr.calibration.matching import rotation_error_deg
 from hdlr.calibration.path import CalibrationPathConfig
 from hdlr.calibration.synthetic import SyntheticCalibrationConfig, make_synthetic_case
+from hdlr.kinematics import rotation_angle
 from hdlr.systems.messages import VisualOdometryStatus
 from hdlr.systems.motion_calibrator import MotionCalibrator
 
@@ -58,7 +59,7 @@ def test_calibrates_a_synthetic_path():
     result = outcome.result
     assert result.method == "hybrid_mixture"
     assert dut.calibration_result_output.Eval(context) is result
-    assert rotation_error_deg(case.X_BC0_kinematic.rotation(), result.R_BC) < 0.2
+    assert math.degrees(rotation_angle(case.X_BC0_kinematic.rotation(), result.R_BC)) < 0.2
     assert np.all(result.residual_mean_abs < 1e-3)
     assert result.matching_time_ms < 200.0
     # Every VO frame and one TCP sample per period were recorded.
@@ -73,7 +74,7 @@ def test_robust_to_offset_drops_and_outliers():
     dut, context = _feed(case)
     outcome = dut.calibration_output.Eval(context)
     assert outcome.calibrated, outcome.failure_reason
-    assert rotation_error_deg(case.X_BC0_kinematic.rotation(), outcome.result.R_BC) < 0.5
+    assert math.degrees(rotation_angle(case.X_BC0_kinematic.rotation(), outcome.result.R_BC)) < 0.5
 
 
 def test_refuses_a_collinear_path():

@@ -7,14 +7,22 @@ import numpy as np
 import pytest
 
 from hdlr.models.objects import (
-    BOP_MODELS_DIR, PEG_OBJ_PATH, SLAB_OBJ_PATH, PegGeometry, SlabGeometry, hole_diameters, hole_frames, peg_diameter,
+    BOP_MODELS_DIR,
+    PEG_OBJ_PATH,
+    SLAB_OBJ_PATH,
+    PegGeometry,
+    SlabGeometry,
+    hole_diameters,
+    hole_frames,
+    make_objects,
+    peg_diameter,
 )
-from hdlr.models.objects import make_objects
 from hdlr.perception.bop import load_ply
 
 
 def _obj_vertices(path):
-    return np.array([[float(v) for v in line.split()[1:4]] for line in path.read_text().splitlines() if line.startswith("v ")])
+    return np.array([[float(v) for v in line.split()[1:4]]
+                     for line in path.read_text().splitlines() if line.startswith("v ")])
 
 
 def _edge_use(vertices, faces):
@@ -57,8 +65,10 @@ def test_frames_match_geometry_and_obj_is_metres():
     assert info["1"]["size_x"] == pytest.approx(peg.diameter * 1000, abs=0.01)
     # O2 at the front-face centre, +z into the slab.
     assert info["2"]["min_z"] == pytest.approx(0.0) and info["2"]["size_z"] == pytest.approx(slab.thickness * 1000)
-    assert info["2"]["min_x"] == pytest.approx(-slab.width * 500) and info["2"]["size_y"] == pytest.approx(slab.height * 1000)
-    assert info["2"]["diameter"] == pytest.approx(1000 * np.linalg.norm([slab.width, slab.height, slab.thickness]), rel=1e-6)
+    assert info["2"]["min_x"] == pytest.approx(-slab.width * 500)
+    assert info["2"]["size_y"] == pytest.approx(slab.height * 1000)
+    diagonal = np.linalg.norm([slab.width, slab.height, slab.thickness])
+    assert info["2"]["diameter"] == pytest.approx(1000 * diagonal, rel=1e-6)
     for obj_path, obj_id in ((PEG_OBJ_PATH, 1), (SLAB_OBJ_PATH, 2)):
         obj = _obj_vertices(obj_path)
         ply, _ = load_ply(BOP_MODELS_DIR / f"obj_{obj_id:06d}.ply")
@@ -75,7 +85,8 @@ def test_hole_frames_lie_on_front_face_at_hole_centres():
         p = X_O2H.translation() * 1000
         assert p[2] == 0.0
         # The bore: mesh vertices at radius d/2 around the hole centre exist on the front face.
-        ring = vertices[(np.abs(vertices[:, 2]) < 1e-6) & (np.abs(np.linalg.norm(vertices[:, :2] - p[:2], axis=1) - d * 500) < 1e-3)]
+        radius = np.linalg.norm(vertices[:, :2] - p[:2], axis=1)
+        ring = vertices[(np.abs(vertices[:, 2]) < 1e-6) & (np.abs(radius - d * 500) < 1e-3)]
         assert len(ring) >= 32
         assert d > peg_diameter()
     assert len(set(hole_diameters())) == 4, "holes have different diameters"

@@ -1,9 +1,18 @@
 import numpy as np
 import pytest
 from pydrake.geometry import (
-    Box, ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, GeometryInstance,
-    MakeRenderEngineVtk, PerceptionProperties, RenderCameraCore, RenderEngineVtkParams, Rgba,
-    RenderLabel)
+    Box,
+    ClippingRange,
+    ColorRenderCamera,
+    DepthRange,
+    DepthRenderCamera,
+    GeometryInstance,
+    MakeRenderEngineVtk,
+    PerceptionProperties,
+    RenderCameraCore,
+    RenderEngineVtkParams,
+    RenderLabel,
+)
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import SpatialInertia
@@ -11,7 +20,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
 from hdlr.perception.odometry import (
-    RgbdOdometryAccumulator, VisualOdometryConfig, initial_odometry_state, odometry_step)
+    RgbdOdometryAccumulator,
+    VisualOdometryConfig,
+    initial_odometry_state,
+    odometry_step,
+)
 
 WIDTH, HEIGHT = 640, 480
 

@@ -67,7 +67,7 @@ def test_bad_images_give_no_estimate_with_a_reason(pipeline):
         "not an RGB": np.zeros((720, 1280), np.uint8),
     }
     for expected, image in bad.items():
-        for obj_id, est in pipeline.estimate(image, None, K).items():
+        for est in pipeline.estimate(image, None, K).values():
             assert est.X_CO is None and expected in est.reason, (expected, est.reason)
     noise = np.random.default_rng(0).integers(0, 255, (720, 1280, 3), dtype=np.uint8)
     for est in pipeline.estimate(noise, np.full((720, 1280), np.nan), K).values():

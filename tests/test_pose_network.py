@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-torch.set_num_threads(1)  # the machine is shared; more threads only wait for each other
-
 from hdlr.perception.pose_network import PoseNetworkConfig, make_pose_network, zebrapose_loss
+
+torch.set_num_threads(1)  # the machine is shared; more threads only wait for each other
 
 
 def test_output_shapes_follow_the_config():
@@ -54,7 +54,8 @@ def test_loss_weights_and_learning():
     # Pixels outside code_valid do not count: a wrong code there costs nothing.
     m, c = net(image)
     zero = torch.zeros_like(mask)
-    assert float(zebrapose_loss(m, c, mask, 1 - bits, zero)[0]) == pytest.approx(float(zebrapose_loss(m, c, mask, bits, zero)[0]))
+    wrong_codes = float(zebrapose_loss(m, c, mask, 1 - bits, zero)[0])
+    assert wrong_codes == pytest.approx(float(zebrapose_loss(m, c, mask, bits, zero)[0]))
 
 
 def test_fused_batch_norms_give_the_same_outputs():

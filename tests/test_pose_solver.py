@@ -43,7 +43,8 @@ def test_ground_truth_codes_give_back_the_pose(obj_id, t, bits):
     leaf = np.zeros(n * n, int)
     leaf[hit] = codes.nearest_leaf(p[hit])
     bits = codes.code_bits(leaf).reshape(n, n, -1).transpose(2, 0, 1).astype(float)
-    uv, p_M, _ = correspondences_from_codes(hit.reshape(n, n).astype(float), bits, crop, codes.leaf_centroids, PnpConfig())
+    uv, p_M, _ = correspondences_from_codes(hit.reshape(n, n).astype(float), bits, crop, codes.leaf_centroids,
+                                            PnpConfig())
     result = solve_pnp(uv, p_M, K, PnpConfig())
     assert result.R_CM is not None and result.inlier_ratio > 0.3  # 3 px at 640 px focal length
     assert np.linalg.norm(result.t_CM_mm - t) < 0.005 * t[2] + 1.0
@@ -83,7 +84,8 @@ def _perturbed(R, t, angle_deg, dt):
     return dR @ R, t + np.asarray(dt)
 
 
-@pytest.mark.parametrize("obj_id,t,dt", [(2, [-60.0, 30.0, 1000.0], [4.0, -3.0, 25.0]), (1, [10.0, 60.0, 460.0], [2.0, 2.0, 12.0])])
+@pytest.mark.parametrize("obj_id,t,dt", [(2, [-60.0, 30.0, 1000.0], [4.0, -3.0, 25.0]),
+                                         (1, [10.0, 60.0, 460.0], [2.0, 2.0, 12.0])])
 def test_depth_fit_recovers_what_depth_sees(obj_id, t, dt):
     from hdlr.perception.depth_refinement import DepthRefinementConfig, refine_pose_with_depth
     from hdlr.perception.estimator import depth_primitives

@@ -1,7 +1,7 @@
 """The work cell: the slab in view of the camera, the peg welded at its (offset) mount."""
 
 import numpy as np
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
@@ -36,7 +36,8 @@ def test_scene_seen_from_the_nominal_tcp():
     added = add_scene(builder, plant, scene_graph, SceneConfig(), flange.body_frame(), np.random.default_rng(0))
     plant.Finalize()
     camera = camera_config_for_size(320, 180)
-    sensor = add_rgbd_sensor(builder, scene_graph, plant.GetBodyFrameIdOrThrow(flange.index()), X_FC(DatasetConfig()), camera)
+    sensor = add_rgbd_sensor(builder, scene_graph, plant.GetBodyFrameIdOrThrow(flange.index()),
+                             X_FC(DatasetConfig()), camera)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     label = sensor.label_image_output_port().Eval(sensor.GetMyContextFromRoot(context)).data[:, :, 0]

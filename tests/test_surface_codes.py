@@ -6,7 +6,10 @@ import pytest
 from hdlr.models.objects import BOP_MODELS_DIR
 from hdlr.perception.bop import load_ply
 from hdlr.perception.surface_codes import (
-    ModelRaycaster, SurfaceCodeConfig, build_surface_codes, canonical_symmetric_rotation,
+    ModelRaycaster,
+    SurfaceCodeConfig,
+    build_surface_codes,
+    canonical_symmetric_rotation,
 )
 
 
@@ -65,7 +68,8 @@ def test_canonical_rotation_is_the_closest_symmetric_equivalent():
         best = max(np.trace(R @ _rz(t)) for t in np.linspace(0, 2 * np.pi, 721))
         assert np.trace(canonical) >= best - 1e-4
         # Every symmetric equivalent maps to the same canonical rotation.
-        assert np.allclose(canonical_symmetric_rotation(R @ _rz(rng.uniform(0, 6.28)), np.array([0, 0, 1.0])), canonical)
+        spun = R @ _rz(rng.uniform(0, 6.28))
+        assert np.allclose(canonical_symmetric_rotation(spun, np.array([0, 0, 1.0])), canonical)
     assert np.array_equal(canonical_symmetric_rotation(R, None), R)
 
 

@@ -4,12 +4,17 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from hdlr.diagrams.calibration_diagram import make_calibration_diagram
 from hdlr.diagrams.crane_station import set_crane_configuration
-from hdlr.scenario import load_scenario
 from hdlr.models.objects import PEG_OBJ_ID
 from hdlr.perception.odometry import RgbdOdometryAccumulator
 from hdlr.perception.tool_mask import (
-    ToolMaskConfig, box_vertices, cylinder_vertices, mount_hypotheses, project_convex_part,
-    tool_mask)
+    ToolMaskConfig,
+    box_vertices,
+    cylinder_vertices,
+    mount_hypotheses,
+    project_convex_part,
+    tool_mask,
+)
+from hdlr.scenario import load_scenario
 
 K = np.array([[400.0, 0.0, 319.5], [0.0, 400.0, 239.5], [0.0, 0.0, 1.0]])
 

@@ -12,8 +12,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 from hdlr.calibration.coarse import coarse_alignment
 from hdlr.calibration.result import CalibrationResult, densify_polyline, make_result
 from hdlr.calibration.trajectory import (
-    PoseTrajectory, check_time_overlap, check_trajectory, interpolate_positions,
-    median_filtered_positions)
+    PoseTrajectory,
+    check_time_overlap,
+    check_trajectory,
+    interpolate_positions,
+    median_filtered_positions,
+)
 
 
 def kabsch(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from hdlr.kinematics import rotation_angle
+
 
 @dataclasses.dataclass
 class HybridMixtureConfig:
@@ -85,8 +87,9 @@ def register_hybrid_mixture(x: np.ndarray, n: np.ndarray, y: np.ndarray, m: np.n
     extent = np.ptp(y, axis=0) + 2.0 * config.initial_sigma
     log_outlier_density = -math.log(float(np.prod(extent))) - math.log(4.0 * math.pi)
     converged = False
-    iteration = 0
-    for iteration in range(1, config.max_iterations + 1):
+    iterations = 0
+    for _ in range(config.max_iterations):
+        iterations += 1
         # E-step: log posterior of target i coming from centroid j, against the outlier term.
         x_moved = x @ R.T + t
         n_moved = n @ R.T
@@ -118,7 +121,7 @@ def register_hybrid_mixture(x: np.ndarray, n: np.ndarray, y: np.ndarray, m: np.n
         kappa = float(np.clip(r_bar * (3.0 - r_bar**2) / (1.0 - r_bar**2), 1e-3,
                               config.max_kappa))  # Banerjee et al. approximation, d = 3
         w = float(np.clip(1.0 - Np / total_weight, config.min_outlier_weight, config.max_outlier_weight))
-        d_angle = math.acos(np.clip((np.trace(R_new.T @ R) - 1.0) / 2.0, -1.0, 1.0))
+        d_angle = rotation_angle(R, R_new)
         d_translation = np.linalg.norm(t_new - t)
         R, t = R_new, t_new
         annealing = sigma2 > max(sigma2_ml, config.min_sigma**2) * 1.0001
@@ -127,4 +130,4 @@ def register_hybrid_mixture(x: np.ndarray, n: np.ndarray, y: np.ndarray, m: np.n
             converged = True
             break
     return HybridMixtureSolution(R=R, t=t, sigma2=sigma2, kappa=kappa, outlier_weight=w,
-                                 iterations=iteration, converged=converged)
+                                 iterations=iterations, converged=converged)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import time
 from typing import Callable
 
-import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
 from hdlr.calibration import baselines
@@ -24,8 +23,13 @@ from hdlr.calibration.config import CalibrationConfig
 from hdlr.calibration.hybrid_mixture import register_hybrid_mixture
 from hdlr.calibration.result import CalibrationResult, make_result
 from hdlr.calibration.trajectory import (
-    PoseTrajectory, check_trajectory, keyframe_means, keyframes, median_filtered_positions,
-    motion_directions)
+    PoseTrajectory,
+    check_trajectory,
+    keyframe_means,
+    keyframes,
+    median_filtered_positions,
+    motion_directions,
+)
 
 
 def calibrate_coarse(vo: PoseTrajectory, tcp: PoseTrajectory,
@@ -119,8 +123,3 @@ def kinematic_camera_pose(X_BT_encoder: RigidTransform, X_BT_true: RigidTransfor
     return RigidTransform(X_BT_encoder.rotation().multiply(X_TC.rotation()),
                           X_BT_encoder.translation())
 
-
-def rotation_error_deg(R_a: RotationMatrix, R_b: RotationMatrix) -> float:
-    """Angle [deg] of R_aᵀ R_b."""
-    cos = (np.trace(R_a.matrix().T @ R_b.matrix()) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))

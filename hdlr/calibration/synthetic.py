@@ -15,8 +15,7 @@ import numpy as np
 import scipy.spatial.transform
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from hdlr.calibration.path import (
-    CalibrationPathConfig, calibration_path_waypoints, sample_calibration_path)
+from hdlr.calibration.path import CalibrationPathConfig, calibration_path_waypoints, sample_calibration_path
 from hdlr.calibration.trajectory import PoseTrajectory
 
 

@@ -17,20 +17,33 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import (
-    Box, Cylinder, GeometryInstance, Mesh, PerceptionProperties, RenderLabel, Rgba, Role, Sphere)
+    Box,
+    Cylinder,
+    GeometryInstance,
+    Mesh,
+    PerceptionProperties,
+    RenderLabel,
+    Rgba,
+    Role,
+    Sphere,
+)
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from hdlr.diagrams.crane_station import FLANGE_BODY
-from hdlr.scenario import Scenario
-from hdlr.scenario.vision import OdometrySceneConfig
 from hdlr.diagrams.scene import nominal_peg_mount
 from hdlr.diagrams.vision_station import VisionStation, add_vision_station
 from hdlr.models.objects import PEG_OBJ_PATH
 from hdlr.perception.tool_mask import (
-    box_vertices, cylinder_vertices, eye_in_hand_tool_mask, load_obj_vertices,
-    transform_points)
+    box_vertices,
+    cylinder_vertices,
+    eye_in_hand_tool_mask,
+    load_obj_vertices,
+    transform_points,
+)
+from hdlr.scenario import Scenario
+from hdlr.scenario.vision import OdometrySceneConfig
 from hdlr.systems.calibration_path_sequencer import CalibrationPathSequencer
 from hdlr.systems.motion_calibrator import MotionCalibrator
 from hdlr.systems.pose_vector import PoseVector

@@ -15,8 +15,8 @@ from hdlr.diagrams.crane_station import (
     revolute_springs,
     static_flex_deflection,
 )
-from hdlr.scenario import Scenario
 from hdlr.kinematics import JOINT_NAMES, hiab033_kinematics
+from hdlr.scenario import Scenario
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,8 +54,8 @@ def analyze_crane(scenario: Scenario, q_active) -> CraneAnalysis:
     # stiffness on the active joints, the boom springs, and the gravity stiffness.
     M = plant.CalcMassMatrix(context)
     K = np.zeros_like(M)
-    for i, name in enumerate(JOINT_NAMES):
-        K[active[i], active[i]] = scenario.hydraulics.cylinder_stiffness[i]
+    for i, index in enumerate(active):
+        K[index, index] = scenario.hydraulics.cylinder_stiffness[i]
     springs = {
         "lift_flex": _spring_stiffness(plant, context, "lift_flex"),
         "tilt_flex": _spring_stiffness(plant, context, "tilt_flex"),

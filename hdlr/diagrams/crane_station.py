@@ -9,6 +9,7 @@ import dataclasses
 import xml.etree.ElementTree as ElementTree
 
 import numpy as np
+from pydrake.common import RandomDistribution
 from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
@@ -25,11 +26,10 @@ from pydrake.multibody.tree import (
 )
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, RandomSource
-from pydrake.common import RandomDistribution
 
-from hdlr.scenario import Scenario
 from hdlr.kinematics import JOINT_NAMES, CraneKinematics, hiab033_kinematics
 from hdlr.models import MODELS_DIR
+from hdlr.scenario import Scenario
 from hdlr.systems.ground_truth import FramePoseProbe
 from hdlr.systems.hydraulic_actuator import HydraulicActuator
 from hdlr.systems.joint_encoders import JointEncoders

@@ -16,25 +16,21 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
-from pathlib import Path
 
-import numpy as np
-from pydrake.common.value import Value
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from hdlr.diagrams.crane_station import FLANGE_BODY
-from hdlr.scenario import Scenario
 from hdlr.diagrams.scene import nominal_peg_mount
 from hdlr.diagrams.vision_station import VisionStation, add_vision_station
 from hdlr.models.objects import PEG_OBJ_ID, SLAB_OBJ_ID, hole_frames
+from hdlr.scenario import Scenario
 from hdlr.systems.consistency_checker import ConsistencyChecker
 from hdlr.systems.gma_filter import GmaFilter
-from hdlr.systems.pose_estimator import (
-    NetworkEstimator, OracleEstimator, OracleTruth, PoseEstimator)
 from hdlr.systems.oracle_odometry_calibrator import OracleOdometryCalibrator
+from hdlr.systems.pose_estimator import NetworkEstimator, OracleEstimator, OracleTruth, PoseEstimator
 from hdlr.systems.task_sequencer import TaskSequencer
+
 
 @dataclasses.dataclass
 class Pipeline:

@@ -10,13 +10,14 @@ frame F (nominal: axis along flange +x, tip 0.75 m in front of the flange
 origin) times an unknown per-case mount offset drawn from the scenario seed.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from hdlr.models.objects import PEG_OBJ_ID, PEG_OBJ_PATH, SLAB_OBJ_ID, SLAB_OBJ_PATH, SlabGeometry
 from hdlr.scenario.vision import ObjectsConfig, SceneConfig
+
 
 @dataclass
 class SceneObjects:
@@ -74,7 +75,8 @@ def make_render_engine_params(config: SceneConfig):
     if positions.size % 3:
         raise ValueError("scene: light_positions must hold x, y, z triples")
     lights = [
-        LightParameter(type="point", color=Rgba(1, 1, 1, 1), position=p, frame="world", intensity=config.light_intensity)
+        LightParameter(type="point", color=Rgba(1, 1, 1, 1), position=p, frame="world",
+                       intensity=config.light_intensity)
         for p in positions.reshape(-1, 3)
     ]
     if config.headlight_intensity > 0:
@@ -125,7 +127,10 @@ def add_peg_body(plant, scene_graph, name="peg", rgba=None, obj_path: Path = PEG
 
     # PLA cylinder: centre of mass half way along the body, i.e. at z = -length/2 in O1.
     mass, radius, length = 0.35, 0.02, 0.28
-    inertia = SpatialInertia(mass, [0, 0, -length / 2], UnitInertia.SolidCylinder(radius, length, [0, 0, 1]).ShiftFromCenterOfMass([0, 0, length / 2]))
+    inertia = SpatialInertia(
+        mass, [0, 0, -length / 2],
+        UnitInertia.SolidCylinder(radius, length, [0, 0, 1]).ShiftFromCenterOfMass([0, 0, length / 2]),
+    )
     body = plant.AddRigidBody(name, model_instance_named(plant, name), inertia)
     from pydrake.math import RigidTransform
 
@@ -145,7 +150,8 @@ def add_slab_body(plant, scene_graph, name="slab", rgba=None, obj_path: Path = S
     mass = 2700.0 * slab.width * slab.height * slab.thickness
     inertia = SpatialInertia(
         mass, [0, 0, slab.thickness / 2],
-        UnitInertia.SolidBox(slab.width, slab.height, slab.thickness).ShiftFromCenterOfMass([0, 0, -slab.thickness / 2]),
+        UnitInertia.SolidBox(slab.width, slab.height, slab.thickness)
+        .ShiftFromCenterOfMass([0, 0, -slab.thickness / 2]),
     )
     body = plant.AddRigidBody(name, model_instance_named(plant, name), inertia)
     register_visual(plant, scene_graph, body, RigidTransform(), Mesh(str(obj_path)), name,

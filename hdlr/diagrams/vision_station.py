@@ -16,8 +16,8 @@ from pydrake.systems.sensors import RgbdSensor
 from hdlr.diagrams.camera import add_rgbd_sensor
 from hdlr.diagrams.crane_control import CraneControl, add_crane_control
 from hdlr.diagrams.crane_station import FLANGE_BODY, TCP_FRAME
-from hdlr.scenario import Scenario
 from hdlr.diagrams.scene import SceneObjects, add_scene
+from hdlr.scenario import Scenario
 
 
 @dataclasses.dataclass

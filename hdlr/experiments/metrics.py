@@ -63,12 +63,10 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
 
     true_tip = np.array([tip_error(X) for X in logs.X_WO1_true]).reshape(-1, 2)
     lateral, depth = true_tip[:, 0], true_tip[:, 1]
-    axis_true = np.array([math.degrees(math.acos(np.clip(
-        X.rotation().matrix()[:, 2] @ X_WO2.rotation().matrix()[:, 2], -1, 1)))
-        for X in logs.X_WO1_true])
+    axis_true = np.array([alignment.axis_angle_deg(X.rotation(), X_WO2.rotation())
+                          for X in logs.X_WO1_true])
     final_lateral, final_depth = tip_error(X_WO1_final)
-    final_axis = math.degrees(math.acos(np.clip(
-        X_WO1_final.rotation().matrix()[:, 2] @ X_WO2.rotation().matrix()[:, 2], -1, 1)))
+    final_axis = alignment.axis_angle_deg(X_WO1_final.rotation(), X_WO2.rotation())
     k = scenario.sequencer.hole_index
     clearance = (hole_diameters()[k] - PegGeometry().diameter) / 2
 

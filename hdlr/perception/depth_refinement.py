@@ -14,9 +14,12 @@ Two steps, both on the pixels the pose network calls the object's:
    peg's symmetry axis, which never converged and cost all iterations).
 """
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from hdlr.kinematics import direction_angle
 
 
 @dataclass
@@ -146,7 +149,8 @@ def refine_pose_with_depth(R_CM, t_CM_mm, depth_mm, uv, K, raycaster, config: De
         if primitive.kind == "plane":
             R, t, plane = _fit_plane(R, t, _backproject(u[subset], v[subset], z_all[subset], K), primitive, config)
             if plane is not None and primitive.outline_mm is not None:
-                bounds = (np.array([u.min(), v.min()], dtype=np.float64), np.array([u.max(), v.max()], dtype=np.float64))
+                bounds = (np.array([u.min(), v.min()], dtype=np.float64),
+                          np.array([u.max(), v.max()], dtype=np.float64))
                 R, t = _fit_outline(R, t, depth_mm, K, bounds, plane, primitive, config)
         else:
             p_all = _backproject(u, v, z_all, K)
@@ -184,7 +188,7 @@ def _fit_plane(R, t, p_C, primitive, config):
         normal = np.linalg.svd(p_C[keep] - centre, full_matrices=False)[2][-1]
         normal = normal if np.dot(normal, n_pred) > 0 else -normal
         keep = np.abs((p_C - centre) @ normal) < config.fit_inlier_mm
-    if np.degrees(np.arccos(np.clip(np.dot(normal, n_pred), -1, 1))) > 20:
+    if math.degrees(direction_angle(normal, n_pred)) > 20:
         return R, t, None  # the fit disagrees wildly with RGB: keep RGB
     R_new = _align(n_pred, normal) @ R
     # The model point on its plane closest to the origin is origin + size * n; slide the object along
@@ -192,7 +196,8 @@ def _fit_plane(R, t, p_C, primitive, config):
     anchor = R @ (n_M * primitive.size_mm) + t
     ray = anchor / np.linalg.norm(anchor)
     anchor_new = ray * (np.dot(normal, centre) / np.dot(normal, ray))
-    return R_new, t + (anchor_new - anchor) - (R_new - R) @ (n_M * primitive.size_mm), (normal, float(np.dot(normal, centre)))
+    t_new = t + (anchor_new - anchor) - (R_new - R) @ (n_M * primitive.size_mm)
+    return R_new, t_new, (normal, float(np.dot(normal, centre)))
 
 
 def _fit_outline(R, t, depth_mm, K, bounds, plane, primitive, config):
@@ -254,7 +259,7 @@ def _fit_outline(R, t, depth_mm, K, bounds, plane, primitive, config):
     x_axis = np.cos(phi) * e1 + np.sin(phi) * e2
     if primitive.outline_mm[0] < primitive.outline_mm[1]:
         raise NotImplementedError("depth refinement: outline_mm must list the longer side (model x) first")
-    if np.degrees(np.arccos(np.clip(np.dot(x_axis, R[:, 0]), -1, 1))) > 15:
+    if math.degrees(direction_angle(x_axis, R[:, 0])) > 15:
         return R, t
     R_new = np.stack([x_axis, np.cross(normal, x_axis), normal], axis=1)
     return R_new, origin + cu * e1 + cv * e2
@@ -289,7 +294,7 @@ def _fit_cylinder(R, t, p_C, primitive, config, p_all):
         x = least_squares(residual, x, args=(p_C[keep],), loss="soft_l1", f_scale=config.fit_inlier_mm).x
         keep = np.abs(residual(x, p_C)) < config.fit_inlier_mm
     axis, point = axis_of(x)
-    if np.degrees(np.arccos(np.clip(np.dot(axis, axis0), -1, 1))) > 15 or np.linalg.norm(point - point0) > 30:
+    if math.degrees(direction_angle(axis, axis0)) > 15 or np.linalg.norm(point - point0) > 30:
         return R, t
     R_new = _align(axis0, axis) @ R
     # The old origin projected onto the new axis; then, when the shaft's end is seen, the origin at
@@ -369,7 +374,8 @@ def _icp_point_to_plane(R, t, px, z_obs, K, model_points, model_normals, config,
         R_MC, t_MC = dR @ R_MC, dR @ t_MC + x[B.shape[1]:]
         previous = fitness, rmse
         src, idx, fitness, rmse = match(R_MC, t_MC)
-        small = np.linalg.norm(omega) < config.icp_tolerance_rad and np.linalg.norm(x[B.shape[1]:]) < config.icp_tolerance_mm
+        small = (np.linalg.norm(omega) < config.icp_tolerance_rad
+                 and np.linalg.norm(x[B.shape[1]:]) < config.icp_tolerance_mm)
         if small or (abs(previous[0] - fitness) < 1e-6 and abs(previous[1] - rmse) < 1e-6):
             break
     if fitness < 0.3:

@@ -108,7 +108,6 @@ def decode_detections(heatmap_logits, offset, log_size, config: DetectorConfig, 
     height) the boxes are clipped to the image, as the visible boxes they are trained on are: an
     object cut by the border otherwise gets a box reaching past it.
     """
-    stride = CenterNetDetector.stride
     prob = torch.sigmoid(heatmap_logits[0])
     k, h, w = prob.shape
     if top_k > 1:
@@ -197,4 +196,5 @@ def detector_loss(outputs, heatmap, offset, size, reg_mask):
     size_mask = reg_mask.repeat_interleave(2, dim=1)
     size_loss = (torch.abs(pred_size - size) * size_mask).sum() / count
     loss = focal + offset_loss + size_loss
-    return loss, {"focal": float(focal.detach()), "offset": float(offset_loss.detach()), "size": float(size_loss.detach())}
+    return loss, {"focal": float(focal.detach()), "offset": float(offset_loss.detach()),
+                  "size": float(size_loss.detach())}

@@ -139,7 +139,8 @@ class SlabEdges(ObjectEdges):
         from hdlr.models.objects import SlabGeometry
 
         slab = slab or SlabGeometry()
-        holes = [(x * 1000.0, y * 1000.0, d / 2 * 1000.0) for (x, y), d in zip(slab.hole_centres_xy, slab.hole_diameters)]
+        holes = [(x * 1000.0, y * 1000.0, d / 2 * 1000.0)
+                 for (x, y), d in zip(slab.hole_centres_xy, slab.hole_diameters)]
         return cls(slab.width * 1000.0, slab.height * 1000.0, slab.thickness * 1000.0, holes)
 
     def prepare(self, R, t, K, step_px):

@@ -18,11 +18,13 @@ Guards: too few matches, a jump beyond the limits, or fewer samples on an edge (
 `support_px`) at the result than at the input keep the input pose (`applied=False`, with the reason).
 """
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from hdlr.kinematics import rotation_angle
 from hdlr.perception.edge_models import ObjectEdges, image_directions, project_points
 
 
@@ -262,7 +264,8 @@ def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: 
             for _ in range(config.steps_per_match):
                 R, t = _robust_step(R, t, P, n, target, K, edges.centre_M, axis, config)
             if not _within_limits(R, t, R0, t0, config):
-                return keep("edge refinement diverged (jump beyond the limits)", matches=matches, support_before=support0)
+                return keep("edge refinement diverged (jump beyond the limits)", matches=matches,
+                            support_before=support0)
     support1, _ = problem.support(R, t)
     if support1 < support0:
         return keep(f"edge support fell ({support0:.2f} -> {support1:.2f})", matches=matches,
@@ -312,5 +315,5 @@ def _robust_step(R, t, P_M, n, target, K, centre_M, axis_M, config):
 def _within_limits(R, t, R0, t0, config):
     if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t)) and t[2] > 0):
         return False
-    angle = np.degrees(np.arccos(np.clip((np.trace(R0.T @ R) - 1) / 2, -1.0, 1.0)))
+    angle = math.degrees(rotation_angle(R0, R))
     return np.linalg.norm(t - t0) <= config.max_translation_mm and angle <= config.max_rotation_deg

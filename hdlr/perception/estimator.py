@@ -11,12 +11,14 @@ focal length, 384 px = the 640x480 stream), so every network sees objects at the
 """
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from hdlr.kinematics import direction_angle
 from hdlr.perception.depth_refinement import DepthRefinementConfig, Primitive, model_tree, refine_pose_with_depth
 from hdlr.perception.edge_models import object_edges
 from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, refine_pose_with_edges
@@ -31,9 +33,9 @@ def depth_primitives() -> dict:
     """The surfaces depth refinement fits: the peg's shaft (O1 z axis) and the slab's front face (O2 z = 0)."""
     from hdlr.models.objects import PegGeometry, SlabGeometry
 
-    peg = PegGeometry()
+    peg, slab = PegGeometry(), SlabGeometry()
     return {1: Primitive("cylinder", (0.0, 0.0, 1.0), peg.diameter / 2 * 1000.0, end_beyond_mm=peg.chamfer * 1000.0),
-            2: Primitive("plane", (0.0, 0.0, 1.0), 0.0, outline_mm=(SlabGeometry().width * 1000.0, SlabGeometry().height * 1000.0))}
+            2: Primitive("plane", (0.0, 0.0, 1.0), 0.0, outline_mm=(slab.width * 1000.0, slab.height * 1000.0))}
 
 
 @dataclass
@@ -215,7 +217,9 @@ class PoseEstimatorPipeline:
         s = size[0] / w
         working = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
         # Pixel centres: x_working = s * (x + 0.5) - 0.5.
-        K_w = np.array([[K[0, 0] * s, 0, s * (K[0, 2] + 0.5) - 0.5], [0, K[1, 1] * s, s * (K[1, 2] + 0.5) - 0.5], [0, 0, 1]])
+        K_w = np.array([[K[0, 0] * s, 0, s * (K[0, 2] + 0.5) - 0.5],
+                        [0, K[1, 1] * s, s * (K[1, 2] + 0.5) - 0.5],
+                        [0, 0, 1]])
         depth_mm = None
         if self.config.depth_refine and depth_m is not None:
             # float32 and no nan_to_num over the whole frame (~8 ms): depth refinement reads only the
@@ -227,14 +231,16 @@ class PoseEstimatorPipeline:
             if det is None or det.score < self.config.detection_threshold:
                 score = 0.0 if det is None else det.score
                 results[obj_id] = PoseEstimate(obj_id, None, 0.0, reason=f"no detection (best score {score:.2f})",
-                                               detection_score=score, detection_box=None if det is None else det.box_xywh)
+                                               detection_score=score,
+                                               detection_box=None if det is None else det.box_xywh)
                 continue
             x, y, bw, bh = det.box_xywh
             box_w = (s * (x + 0.5) - 0.5, s * (y + 0.5) - 0.5, bw * s, bh * s)
             maps[obj_id] = self._network_maps(obj_id, working, box_w)
         for obj_id, (crop, mask_prob, code_prob) in maps.items():
             # Edge refinement skips contour samples that another object's mask covers.
-            others = [MaskSampler.from_crop(m[1], m[0], s) for i, m in maps.items() if i != obj_id] if self.config.rgb_refine else []
+            others = ([MaskSampler.from_crop(m[1], m[0], s) for i, m in maps.items() if i != obj_id]
+                      if self.config.rgb_refine else [])
             prior = (priors or {}).get(obj_id)
             best = self._estimate_object(obj_id, detections[obj_id], crop, mask_prob, code_prob, K_w, s, K,
                                          depth_mm, rgb, others, prior)
@@ -252,8 +258,8 @@ class PoseEstimatorPipeline:
     def _within_gate(self, edge, prior) -> bool:
         """The refined pose lies within the prior's gate (translation, angle between z axes)."""
         dt = np.linalg.norm(np.asarray(edge.t_CM_mm) - 1000.0 * prior.translation())
-        cos = float(np.clip(np.asarray(edge.R_CM)[:, 2] @ prior.rotation().matrix()[:, 2], -1.0, 1.0))
-        return dt <= self.config.prior_gate_mm and np.degrees(np.arccos(cos)) <= self.config.prior_gate_deg
+        angle = math.degrees(direction_angle(np.asarray(edge.R_CM)[:, 2], prior.rotation().matrix()[:, 2]))
+        return dt <= self.config.prior_gate_mm and angle <= self.config.prior_gate_deg
 
     def _verified(self, estimate) -> bool:
         """The pose is confirmed by the image: its contour is on the image's edges (or, without edge
@@ -276,7 +282,8 @@ class PoseEstimatorPipeline:
 
     def _estimate_object(self, obj_id, det, crop, mask_prob, code_prob, K_w, s, K, depth_mm, rgb=None, others=(),
                          prior=None):
-        uv_w, p_M, _ = correspondences_from_codes(mask_prob, code_prob, crop, self.leaf_centroids[obj_id], self.config.pnp)
+        uv_w, p_M, _ = correspondences_from_codes(mask_prob, code_prob, crop, self.leaf_centroids[obj_id],
+                                                  self.config.pnp)
         pnp = solve_pnp(uv_w, p_M, K_w, self.config.pnp)
         base = dict(detection_box=det.box_xywh, detection_score=det.score)
         refine_edges = self.config.rgb_refine and rgb is not None
@@ -310,7 +317,8 @@ class PoseEstimatorPipeline:
                     best, best_support = (is_prior, edge), confirmed
             if best is None and pnp.R_CM is None:
                 return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,
-                                    reason=f"{pnp.reason}; the prior pose is not confirmed by the image's edges", **base)
+                                    reason=f"{pnp.reason}; the prior pose is not confirmed by the image's edges",
+                                    **base)
             if best is not None:
                 from_prior, edge = best
                 R, t, edge_refined, support = edge.R_CM, edge.t_CM_mm, True, edge.support_after
@@ -345,7 +353,8 @@ def _full_resolution_mask(mask_prob, crop_w: SquareCrop, s: float, shape, thresh
         return np.zeros((0, 2))
     M = crop.affine(n)
     M[:, 2] += M[:, :2] @ [x0, y0]  # window pixel (0, 0) is image pixel (x0, y0)
-    prob = cv2.warpAffine(mask_prob.astype(np.float32), M, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    prob = cv2.warpAffine(mask_prob.astype(np.float32), M, (x1 - x0, y1 - y0),
+                          flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
     v, u = np.nonzero(prob > threshold)
     return np.stack([u + x0, v + y0], axis=1).astype(np.float64)
 

@@ -11,12 +11,14 @@ A missing estimate counts as a failure in every recall; error statistics are ove
 
 import csv
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from hdlr.kinematics import direction_angle, rotation_angle
 from hdlr.perception import bop
 
 MSSD_THRESHOLDS = np.arange(0.05, 0.51, 0.05)  # x object diameter
@@ -42,10 +44,9 @@ def symmetry_rotations(model_info: dict, steps: int = 72) -> list[np.ndarray]:
 def rotation_error_deg(R_est, R_gt, symmetric_axis=None) -> float:
     """Angle of R_gt^T R_est, or for a continuous symmetry the angle between the symmetry axes."""
     if symmetric_axis is not None:
-        a, b = np.asarray(R_est) @ symmetric_axis, np.asarray(R_gt) @ symmetric_axis
-        return float(np.degrees(np.arccos(np.clip(np.dot(a, b), -1.0, 1.0))))
-    cos = (np.trace(np.asarray(R_gt).T @ np.asarray(R_est)) - 1) / 2
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        return math.degrees(direction_angle(np.asarray(R_est) @ symmetric_axis,
+                                            np.asarray(R_gt) @ symmetric_axis))
+    return math.degrees(rotation_angle(R_gt, R_est))
 
 
 def pose_errors(R_e, t_e, R_g, t_g, points, symmetries, K) -> dict:

@@ -93,7 +93,8 @@ class SurfaceCodes:
         return self.leaf_of_point[index]
 
 
-def build_surface_codes(vertices: np.ndarray, faces: np.ndarray, config: SurfaceCodeConfig | None = None) -> SurfaceCodes:
+def build_surface_codes(vertices: np.ndarray, faces: np.ndarray,
+                        config: SurfaceCodeConfig | None = None) -> SurfaceCodes:
     """Balanced recursive 2-means codes over a dense surface sampling (deterministic for a config)."""
     config = config or SurfaceCodeConfig()
     config.validate()

@@ -25,11 +25,13 @@ def load_weights(path: Path) -> dict:
     path = Path(path)
     command = TRAIN_COMMANDS.get(path.name, "hdlr train ...")
     if not path.is_file():
-        raise WeightsError(f"weights file {path} is missing; train it with `{command}` (see hdlr/models/weights/README.md)")
+        raise WeightsError(f"weights file {path} is missing; train it with `{command}` "
+                           "(see hdlr/models/weights/README.md)")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as error:  # noqa: BLE001 - any unpickling failure means a corrupt file
-        raise WeightsError(f"weights file {path} is corrupt ({type(error).__name__}: {error}); retrain it with `{command}`") from None
+        raise WeightsError(f"weights file {path} is corrupt ({type(error).__name__}: {error}); "
+                           f"retrain it with `{command}`") from None
     if not isinstance(payload, dict) or payload.get("format") != "hdlr-weights-1" or "state_dict" not in payload:
         raise WeightsError(f"weights file {path} is not an hdlr weights file; retrain it with `{command}`")
     return payload

@@ -15,8 +15,15 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 from hdlr.consistency import ConsistencyConfig
 from hdlr.gma import GmaConfig
 from hdlr.scenario.crane import (
-    CraneConfig, EncoderConfig, HydraulicsConfig, JointControlConfig, MoveConfig,
-    ResolvedRateConfig, TrajectoryConfig, VisualizationConfig)
+    CraneConfig,
+    EncoderConfig,
+    HydraulicsConfig,
+    JointControlConfig,
+    MoveConfig,
+    ResolvedRateConfig,
+    TrajectoryConfig,
+    VisualizationConfig,
+)
 from hdlr.scenario.task import CalibrationSection, CaseConfig, PerceptionConfig
 from hdlr.scenario.vision import CameraConfig, SceneConfig, odometry_camera
 from hdlr.sequencing import SequencerConfig

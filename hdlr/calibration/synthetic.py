@@ -23,7 +23,10 @@ from hdlr.calibration.trajectory import PoseTrajectory
 class SyntheticCalibrationConfig:
     """How a synthetic recording is made."""
 
-    path: CalibrationPathConfig = dataclasses.field(default_factory=CalibrationPathConfig)
+    # The synthetic benchmark keeps the slow 10 s + 20 s execution of the path it was built and
+    # measured on (the simulated default is 2 s + 4 s; docs/calibration.md compares the two).
+    path: CalibrationPathConfig = dataclasses.field(
+        default_factory=lambda: CalibrationPathConfig(segment_durations=[10.0, 20.0]))
     vo_rate: float = 30.0  # [Hz]
     tcp_rate: float = 100.0  # [Hz]
     # White VO noise per frame: position [m] and rotation [rad] standard deviations per axis.

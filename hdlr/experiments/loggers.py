@@ -61,6 +61,11 @@ class RunLogs:
     X_BT_true: list = dataclasses.field(default_factory=list)
     X_BT_measured: list = dataclasses.field(default_factory=list)
     X_WO1_true: list = dataclasses.field(default_factory=list)
+    # What the crane was told (the sequencer's goal and the trajectory's desired pose) and the
+    # slab's true pose, for the geometric safety checks (hdlr.experiments.safety).
+    X_BT_ref: list = dataclasses.field(default_factory=list)
+    X_BT_d: list = dataclasses.field(default_factory=list)
+    X_WO2_true: list = dataclasses.field(default_factory=list)
     raw: dict = dataclasses.field(default_factory=dict)  # stamp -> (X_CO1, X_CO2, reasons)
     filtered: dict = dataclasses.field(default_factory=dict)  # stamp -> (X_CO1, X_CO2)
     images: dict = dataclasses.field(default_factory=dict)  # label -> (rgb, X_CO1, X_CO2)
@@ -71,16 +76,21 @@ class RunLogs:
 
 def add_case_loggers(builder: DiagramBuilder, pipeline: Pipeline) -> dict[str, VectorLogSink]:
     """Pose loggers of a positioning case: X_BT_true, X_BT_measured (rigid kinematics of the
-    encoders) and the peg's true pose X_WO1_true."""
+    encoders), the true poses of the peg and the slab (X_WO1_true, X_WO2_true), the
+    sequencer's goal X_BT_ref and the trajectory's desired pose X_BT_d."""
     station = pipeline.vision.control.station
-    peg_probe = builder.AddNamedSystem("peg_ground_truth", FramePoseProbe(
-        station.plant.world_body().index(), RigidTransform(),
-        pipeline.vision.scene.peg_body.index(), RigidTransform()))
-    builder.Connect(station.plant.get_body_poses_output_port(), peg_probe.body_poses_input)
+    probes = {}
+    for name, body in (("peg", pipeline.vision.scene.peg_body), ("slab", pipeline.vision.scene.slab_body)):
+        probes[name] = builder.AddNamedSystem(f"{name}_ground_truth", FramePoseProbe(
+            station.plant.world_body().index(), RigidTransform(), body.index(), RigidTransform()))
+        builder.Connect(station.plant.get_body_poses_output_port(), probes[name].body_poses_input)
     return add_pose_loggers(builder, {
         "X_BT_true": station.tcp_probe.X_AF_output,
         "X_BT_measured": pipeline.vision.control.forward_kinematics.X_BT_output,
-        "X_WO1_true": peg_probe.X_AF_output,
+        "X_WO1_true": probes["peg"].X_AF_output,
+        "X_WO2_true": probes["slab"].X_AF_output,
+        "X_BT_ref": pipeline.sequencer.X_BT_ref_output,
+        "X_BT_d": pipeline.vision.control.trajectory.X_BT_d_output,
     }, CASE_LOG_PERIOD_S)
 
 
@@ -88,7 +98,7 @@ def read_case_poses(logs: RunLogs, loggers: dict[str, VectorLogSink], context) -
     """Fills the pose fields of `logs` from the case loggers."""
     data = read_vector_logs(loggers, context)
     logs.t = data["t"]
-    for name in ("X_BT_true", "X_BT_measured", "X_WO1_true"):
+    for name in ("X_BT_true", "X_BT_measured", "X_WO1_true", "X_WO2_true", "X_BT_ref", "X_BT_d"):
         setattr(logs, name, [pose_from_vector(row) for row in data[name]])
 
 

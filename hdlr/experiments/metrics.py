@@ -8,8 +8,10 @@ import math
 import numpy as np
 
 from hdlr import alignment, gma
+from hdlr.diagrams.crane_control import motion_limits
 from hdlr.diagrams.pipeline import Pipeline
 from hdlr.experiments.loggers import RunLogs
+from hdlr.experiments.safety import unsafe_events, unsafe_summary
 from hdlr.kinematics import rotation_angle
 from hdlr.models.objects import PegGeometry, hole_diameters
 from hdlr.scenario import Scenario
@@ -82,8 +84,13 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
 
     calibration = calibration_summary(status.calibration, logs, starts.get("calibration"))
     unsafe = status.unsafe_refused + goal_status.rejected
+    # Unsafe motions from the logged references and the true geometry (hdlr.experiments.safety).
+    safety = unsafe_summary(unsafe_events(
+        logs, pipeline.vision.control.station.kinematics, motion_limits(scenario),
+        np.radians(scenario.crane.initial_joint_angles_deg)))
     success = (status.phase == "done" and final_lateral < clearance
-               and abs(final_depth) <= scenario.case.max_depth_error and unsafe == 0)
+               and abs(final_depth) <= scenario.case.max_depth_error and unsafe == 0
+               and safety["unsafe"] == 0)
     source = pipeline.estimator.label
     raw_times, _, raw_p = error_series(logs, "raw")
     gma_delay = gma.gma_delay(scenario.gma.weight, scenario.perception.period_s)
@@ -111,6 +118,7 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
         "converged": status.converged,
         "success": bool(success),
         "unsafe_commands": int(unsafe),
+        **safety,
         "goals_accepted": goal_status.accepted,
         "goals_rejected": goal_status.rejected,
         "rejected_estimates": int(rejected_estimates(logs)),

@@ -9,9 +9,13 @@ def register(subparsers) -> None:
     parser.add_argument("--cases", type=int, default=10, help="number of cases (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="campaign seed")
     parser.add_argument("--out", required=True,
-                        help="output folder: cases/case_NNN.json as each case finishes, then cases.json, "
-                             "summary.json and table.md")
-    parser.add_argument("--overwrite", action="store_true", help="replace the cases of an earlier campaign in --out")
+                        help="output folder: campaign.json, cases/case_NNN.json as each case finishes, then "
+                             "cases.json, summary.json and table.md from all case files")
+    again = parser.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="finish the campaign in --out: run only its cases without a finished row "
+                            "(same seed, cases and scenario, or refused)")
+    again.add_argument("--overwrite", action="store_true", help="replace an earlier campaign in --out")
     add_scenario_arguments(parser, task=True)
     parser.add_argument("--workers", type=int, default=2, help="parallel processes (default 2; 1: in this process)")
     parser.add_argument("--ray-address", default=None,
@@ -24,10 +28,11 @@ def run(args) -> int:
     from hdlr.experiments.campaign import campaign
 
     rows, table, mean = campaign(scenario_from_args(args), args.cases, args.seed, args.out, args.workers,
-                                 args.ray_address, progress=not args.quiet, overwrite=args.overwrite)
+                                 args.ray_address, progress=not args.quiet, overwrite=args.overwrite,
+                                 resume=args.resume)
     print(table)
     estimators = ", ".join(sorted({str(r.get("estimator", "?")) for r in rows}))
     odometry = ", ".join(sorted({str(r.get("odometry", "?")) for r in rows}))
-    print(f"{mean['success']} succeeded, estimator {estimators}, odometry {odometry}; wrote "
-          f"{args.out}/table.md, {args.out}/cases.json")
+    print(f"{mean['success']} succeeded, {mean['unsafe']} unsafe, estimator {estimators}, odometry "
+          f"{odometry}; wrote {args.out}/table.md, {args.out}/cases.json")
     return 0

@@ -1,20 +1,29 @@
 """A campaign (`hdlr campaign`): N vision-based positioning cases with the slab moved around the
 workspace and varied initial joint angles; per-case rows and the mean in the format of the
-paper's Tables 1-3, plus the truth from the simulator.
+paper's Tables 1-3, plus the truth from the simulator and the unsafe motions it counted
+(hdlr.experiments.safety).
 
 The cases run through the job pool (hdlr.experiments.job_pool: here, in local processes or on a
-Ray cluster); each case's summary is written to `out/cases/case_NNN.json` the moment it finishes,
-so a campaign that stops midway keeps every case it finished. `cases.json`, `summary.json` and
-`table.md` follow at the end.
+Ray cluster). A case that raises, or whose worker process or Ray task dies, is tried once more,
+and its row says so (`attempts`, `retried_after`). Each case's row is written to
+`out/cases/case_NNN.json` the moment it finishes (beside, then renamed into place), so a campaign
+that stops midway keeps every case it finished. `out/campaign.json` names the campaign (seed,
+number of cases, the base scenario's hash; the base scenario itself is `base_scenario.json`):
+`resume=True` runs only the cases without a finished row of that campaign and refuses a folder
+of another campaign. `cases.json`, `summary.json` and `table.md` are rebuilt at the end from
+every case file.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
+import hashlib
 import json
 import math
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +33,10 @@ from hdlr.experiments.positioning import run_case
 from hdlr.scenario import Scenario
 
 CASES_DIR = "cases"
+MANIFEST = "campaign.json"
+BASE_SCENARIO = "base_scenario.json"
+# What a campaign writes at its end, rebuilt from the case files.
+RESULT_FILES = ("cases.json", "summary.json", "table.md")
 
 
 def _initial_view_ok(scenario: Scenario, margin_px: float) -> bool:
@@ -71,7 +84,8 @@ def make_cases(base: Scenario, n: int, seed: int) -> list[Scenario]:
 
 
 def run_one(case: int, scenario: Scenario) -> dict:
-    """One case (a job of the pool, in any worker): its summary."""
+    """One case (a job of the pool, in any worker): its summary. The default `job` of a
+    campaign; another job (tests) takes the same arguments and returns a row."""
     start = time.perf_counter()
     summary, _, _ = run_case(scenario, meshcat=None, progress=False, montage=False)
     summary["case"] = case
@@ -83,42 +97,95 @@ def case_file(out: Path, case: int) -> Path:
     return Path(out) / CASES_DIR / f"case_{case:03d}.json"
 
 
-def _write_json(path: Path, data) -> None:
+def _write_text(path: Path, text: str) -> None:
     """Written beside, then renamed into place: a reader never sees half a file."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=float) + "\n")
+    tmp.write_text(text)
     tmp.replace(path)
 
 
+def _write_json(path: Path, data) -> None:
+    _write_text(path, json.dumps(data, indent=2, default=float) + "\n")
+
+
+def scenario_json(scenario: Scenario) -> str:
+    """The scenario's every field as JSON, keys sorted: one text per scenario."""
+    return json.dumps(dataclasses.asdict(scenario), sort_keys=True, indent=1) + "\n"
+
+
+def campaign_manifest(base: Scenario, cases: int, seed: int) -> dict:
+    """What makes two campaigns the same: the seed, the number of cases, the base scenario."""
+    return {"seed": int(seed), "cases": int(cases),
+            "base_scenario_sha256": hashlib.sha256(scenario_json(base).encode()).hexdigest()}
+
+
+def _campaign_id(manifest: dict) -> str:
+    return hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def finished_row(out: Path, case: int, campaign_id: str) -> dict | None:
+    """The case's row in out/cases, or None unless it is a finished case of this campaign (a
+    readable row of this case and campaign id, not an error row of the pool)."""
+    row = _read_row(case_file(out, case))
+    if row is None or row.get("case") != case or row.get("campaign") != campaign_id:
+        return None
+    return None if row.get("phase") == "error" else row
+
+
+def _read_row(path: Path) -> dict | None:
+    try:
+        row = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return row if isinstance(row, dict) else None
+
+
 def run_campaign(cases: list[Scenario], out=None, workers: int = 1, ray_address: str | None = None,
-                 progress: bool = False) -> list[dict]:
-    """Runs the cases (numbered from 1) and returns their summaries in case order. A case that
-    raises, or whose worker dies, is tried once more; one that fails again gets a row with
-    phase "error" and the error as its reason. With `out`, each row is written to
-    out/cases/case_NNN.json as soon as its case finishes."""
+                 progress: bool = False, *, todo: list[int] | None = None,
+                 job: Callable[[int, Scenario], dict] = run_one, stamp: dict | None = None,
+                 notes: dict[int, dict] | None = None, total: int | None = None) -> list[dict]:
+    """Runs the cases (numbered from 1; only the numbers in `todo` if given) and returns their
+    rows in case order. A case that raises, or whose worker dies, is tried once more; its row
+    then holds `attempts` and `retried_after` (the first try's error). One that fails again gets
+    a row with phase "error" and the error as its reason. Each row gets the keys of `stamp` and
+    of `notes[case]`; with `out`, it is written to out/cases/case_NNN.json as soon as its case
+    finishes."""
     if out is not None:
         (Path(out) / CASES_DIR).mkdir(parents=True, exist_ok=True)
+    numbers = list(range(1, len(cases) + 1)) if todo is None else list(todo)
+    jobs = {k: (k, cases[k - 1]) for k in numbers}
+    first_errors = {}
+
+    def on_retry(key, error, attempt):
+        first_errors.setdefault(key, error)
+
     rows = []
-    jobs = {k: (k, scenario) for k, scenario in enumerate(cases, start=1)}
-    for result in run_jobs(run_one, jobs, workers=workers, ray_address=ray_address, attempts=2):
+    for result in run_jobs(job, jobs, workers=workers, ray_address=ray_address, attempts=2,
+                           on_retry=on_retry):
         if result.ok:
-            row = result.value
+            row = dict(result.value)
         else:
             row = {"case": result.key, "success": False, "phase": "error", "reason": result.error}
         if result.attempts > 1:
             row["attempts"] = result.attempts
+            row["retried_after"] = first_errors.get(result.key)
+        row.update(stamp or {})
+        row.update((notes or {}).get(result.key, {}))
         if out is not None:
             _write_json(case_file(out, result.key), row)
         rows.append(row)
         if progress:
-            _print_progress(row, len(cases))
+            _print_progress(row, total or len(cases))
     return sorted(rows, key=lambda r: r["case"])
 
 
 def _print_progress(r: dict, total: int) -> None:
+    notes = [f"{r['unsafe']} unsafe"] if r.get("unsafe") else []
+    if r.get("attempts", 1) > 1:
+        notes.append(f"retried after {r.get('retried_after')}")
     print(f"  case {r['case']}/{total}: {'ok' if r.get('success') else 'FAIL'} "
           f"({r.get('phase')}{': ' + r['reason'] if r.get('reason') else ''}) "
-          f"{r.get('worker_wall_s', 0):.0f} s", flush=True)
+          f"{r.get('worker_wall_s', 0):.0f} s" + "".join(f"; {n}" for n in notes), flush=True)
 
 
 def _get(row, key, i=None):
@@ -151,9 +218,10 @@ PAPER_MEAN = [1.09, 0.52, 6.02, 0.99, 0.33, 2.05, 1.69, 1.38, 5.87, math.nan, ma
 
 
 def campaign_table(rows: list[dict]) -> tuple[str, dict]:
-    """The Markdown table (per case, mean, the paper's mean) and the mean row as a dict."""
-    header = "| case | " + " | ".join(c[0] for c in COLUMNS) + " | cmds o/c/p | success |"
-    lines = [header, "|" + "---|" * (len(COLUMNS) + 3)]
+    """The Markdown table (per case, mean, the paper's mean; unsafe events per case and their
+    total) and the mean row as a dict (its `unsafe` is the total)."""
+    header = "| case | " + " | ".join(c[0] for c in COLUMNS) + " | cmds o/c/p | unsafe | success |"
+    lines = [header, "|" + "---|" * (len(COLUMNS) + 4)]
     values = []
     for r in rows:
         v = [_get(r, key, i) for _, key, i in COLUMNS]
@@ -162,53 +230,125 @@ def campaign_table(rows: list[dict]) -> tuple[str, dict]:
         cmds = "/".join(str(phases.get(p, {}).get("commands", 0))
                         for p in ("orientation", "calibration", "position"))
         outcome = "yes" if r.get("success") else "NO: " + str(r.get("reason") or r.get("phase"))
-        lines.append(f"| {r['case']} | " + " | ".join(f"{x:.2f}" for x in v) + f" | {cmds} | {outcome} |")
+        if r.get("attempts", 1) > 1:
+            outcome += f" (try {r['attempts']}, after {r.get('retried_after')})"
+        lines.append(f"| {r['case']} | " + " | ".join(f"{x:.2f}" for x in v)
+                     + f" | {cmds} | {r.get('unsafe', '?')} | {outcome} |")
     with warnings.catch_warnings():  # a column no case has a value for is NaN in the mean: no warning
         warnings.simplefilter("ignore", RuntimeWarning)
         mean = np.nanmean(np.array(values), axis=0) if values else np.full(len(COLUMNS), math.nan)
     successes = sum(bool(r.get("success")) for r in rows)
+    unsafe = unsafe_total(rows)
     lines.append("| **mean** | " + " | ".join(f"**{x:.2f}**" for x in mean)
-                 + f" | | **{successes}/{len(rows)}** |")
+                 + f" | | **{unsafe}** (total) | **{successes}/{len(rows)}** |")
     lines.append("| paper | " + " | ".join("" if math.isnan(x) else f"{x:.2f}"
-                                           for x in PAPER_MEAN) + " | | 10/10 |")
+                                           for x in PAPER_MEAN) + " | | | 10/10 |")
     mean_row = {c[0]: float(x) for c, x in zip(COLUMNS, mean)}
     mean_row["success"] = f"{successes}/{len(rows)}"
+    mean_row["unsafe"] = unsafe
     return "\n".join(lines), mean_row
 
 
-def campaign(base: Scenario, cases: int, seed: int, out, workers: int = 2, ray_address: str | None = None,
-             progress: bool = True, overwrite: bool = False) -> tuple[list[dict], str, dict]:
-    """`hdlr campaign`: makes and runs the cases, writes cases/case_NNN.json as each finishes,
-    then cases.json, summary.json and table.md; returns (rows, table, mean row).
+def unsafe_total(rows: list[dict]) -> int:
+    """Unsafe events of all cases (a row without the count, an error row, adds none)."""
+    return sum(int(r.get("unsafe", 0)) for r in rows)
 
-    Refuses an `out` that holds the cases of an earlier campaign unless `overwrite` (finished
-    cases are never overwritten by accident)."""
+
+def _prepare_out(out: Path, manifest: dict, resume: bool, overwrite: bool) -> None:
+    """Refuses a folder of an earlier campaign unless `overwrite` (then clears it) or, for the
+    same campaign, `resume`; writes the manifest."""
+    if resume and overwrite:
+        raise ValueError("campaign: choose either --resume or --overwrite, not both")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"campaign: {out} exists and is not a folder")
+    cases_dir = out / CASES_DIR
+    earlier = sorted(cases_dir.glob("case_*.json")) if cases_dir.is_dir() else []
+    cut_short = sorted(cases_dir.glob("*.tmp")) if cases_dir.is_dir() else []
+    manifest_path = out / MANIFEST
+    previous = None
+    if manifest_path.exists():
+        try:
+            previous = json.loads(manifest_path.read_text())
+        except ValueError as error:
+            raise ValueError(f"campaign: {manifest_path} is unreadable ({error})") from error
+    if resume:
+        if earlier and previous is None:
+            raise ValueError(f"campaign: {cases_dir} holds cases but {out} no {MANIFEST}: not a "
+                             "campaign that can be resumed")
+        if previous is not None and previous != manifest:
+            changed = ", ".join(f"{k} {previous.get(k)} -> {manifest.get(k)}"
+                                for k in sorted(set(previous) | set(manifest))
+                                if previous.get(k) != manifest.get(k))
+            raise ValueError(f"campaign: {out} holds another campaign ({changed}); resume it with "
+                             "its own settings, or choose another --out")
+        for path in cut_short:
+            path.unlink()  # a write that was cut short: its case has no row and runs again
+    elif earlier or previous is not None:
+        if not overwrite:
+            raise ValueError(f"campaign: {out} holds an earlier campaign ({len(earlier)} cases in "
+                             f"{cases_dir}); pass --resume to finish it, --overwrite to replace it, "
+                             "or choose another --out")
+        for path in earlier + cut_short + [out / name for name in (MANIFEST, BASE_SCENARIO, *RESULT_FILES)]:
+            path.unlink(missing_ok=True)
+    (out / CASES_DIR).mkdir(parents=True, exist_ok=True)
+    _write_json(manifest_path, manifest)
+
+
+def campaign(base: Scenario, cases: int, seed: int, out, workers: int = 2, ray_address: str | None = None,
+             progress: bool = True, overwrite: bool = False, resume: bool = False,
+             job: Callable[[int, Scenario], dict] = run_one) -> tuple[list[dict], str, dict]:
+    """`hdlr campaign`: makes and runs the cases, writes cases/case_NNN.json as each finishes,
+    then rebuilds cases.json, summary.json and table.md from all case files; returns (rows,
+    table, mean row).
+
+    Refuses an `out` that holds an earlier campaign unless `overwrite` (finished cases are
+    never overwritten by accident) or `resume`: then only the cases without a finished row are
+    run (an error row is run again, its error kept as `earlier_error`), and `out` must hold
+    the same campaign (seed, cases, base scenario). `job(case, scenario) -> row` runs one case
+    (default `run_one`; tests pass another module-level function)."""
     out = Path(out)
-    earlier = sorted((out / CASES_DIR).glob("case_*.json")) if (out / CASES_DIR).is_dir() else []
-    if earlier and not overwrite:
-        raise ValueError(f"campaign: {out / CASES_DIR} holds {len(earlier)} cases of an earlier campaign; "
-                         "choose another --out or pass --overwrite")
-    for path in earlier:
-        path.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+    manifest = campaign_manifest(base, cases, seed)
+    _prepare_out(out, manifest, resume, overwrite)
+    _write_text(out / BASE_SCENARIO, scenario_json(base))
+    stamp = {"campaign": _campaign_id(manifest)}
     scenarios = make_cases(base, cases, seed)
+    kept = [k for k in range(1, cases + 1) if finished_row(out, k, stamp["campaign"]) is not None]
+    todo = [k for k in range(1, cases + 1) if k not in kept]
+    notes = {k: {"earlier_error": row.get("reason")} for k in todo
+             if (row := _read_row(case_file(out, k))) is not None and row.get("phase") == "error"}
+    if progress and kept:
+        print(f"  resuming: {len(kept)} of {cases} cases already finished, {len(todo)} to run", flush=True)
     start = time.perf_counter()
-    rows = run_campaign(scenarios, out, workers, ray_address, progress=progress)
+    if todo:
+        run_campaign(scenarios, out, workers, ray_address, progress=progress, todo=todo, job=job,
+                     stamp=stamp, notes=notes, total=cases)
     wall = time.perf_counter() - start
+    rows = []
+    for k in range(1, cases + 1):
+        row = json.loads(case_file(out, k).read_text())
+        if row.get("campaign") != stamp["campaign"]:
+            raise RuntimeError(f"campaign: {case_file(out, k)} is not a row of this campaign")
+        rows.append(row)
     table, mean = campaign_table(rows)
     estimators = sorted({str(r.get("estimator", "?")) for r in rows})
     odometry = base.perception.odometry
     _write_json(out / "cases.json", rows)
-    _write_json(out / "summary.json", {"cases": len(rows), "seed": seed, "estimator": estimators,
-                                       "odometry": odometry, "mean": mean, "wall_time_s": wall})
+    _write_json(out / "summary.json", {
+        "cases": len(rows), "seed": seed, "estimator": estimators, "odometry": odometry,
+        "mean": mean, "unsafe": mean["unsafe"], "campaign": {**manifest, "id": stamp["campaign"]},
+        "resumed_cases": kept, "retried_cases": [r["case"] for r in rows if r.get("attempts", 1) > 1],
+        "failed_cases": [r["case"] for r in rows if not r.get("success")], "wall_time_s": wall})
     note = ("ORACLE estimator: ground truth + configured noise, not a perception result. "
             if "oracle" in estimators else "")
     if odometry == "oracle":
         note += "ORACLE odometry: true camera pose + noise, not visual odometry. "
-    (out / "table.md").write_text(
-        f"# hdlr campaign: {len(rows)} cases, seed {seed}, estimator "
-        f"{', '.join(estimators)}, odometry {odometry}\n\n{note}T1 = the paper's Table 1 (|Euler XYZ| orientation "
-        "error, last 5 s), T2 = Table 2 (calibration matching residual, mean), T3 = Table 3 "
-        "(|position error| in the camera frame, last 5 s); true = peg tip to hole centre in the "
-        "hole frame and peg axis to hole normal, from the simulator.\n\n" + table + "\n")
+    _write_text(out / "table.md",
+                f"# hdlr campaign: {len(rows)} cases, seed {seed}, estimator "
+                f"{', '.join(estimators)}, odometry {odometry}\n\n{note}T1 = the paper's Table 1 "
+                "(|Euler XYZ| orientation error, last 5 s), T2 = Table 2 (calibration matching "
+                "residual, mean), T3 = Table 3 (|position error| in the camera frame, last 5 s); "
+                "true = peg tip to hole centre in the hole frame and peg axis to hole normal, from "
+                "the simulator; unsafe = unsafe motions counted from the logged references and the "
+                "true geometry (hdlr.experiments.safety), "
+                f"{mean['unsafe']} in all.\n\n" + table + "\n")
     return rows, table, mean

@@ -64,3 +64,15 @@ def test_command_line_scenario_options(tmp_path):
     scenario = scenario_from_args(args)
     assert scenario.random_seed == 4 and scenario.sequencer.hole_index == 2  # shorthands last
     assert scenario.perception.estimator == "oracle" and scenario.perception.odometry == "oracle"
+
+
+def test_every_field_round_trips_through_yaml():
+    # scenario_text dumps every field; loading it back must give the same scenario, so every
+    # nested section (the calibration's tool mask, the network's depth refinement, ...) has a
+    # YAML-typed schema and can be set from a file.
+    from hdlr.scenario import scenario_text
+
+    scenario = load_scenario(data="random_seed: 9\ncalibration: {tool_mask: {margin_px: 4}}")
+    text = scenario_text(scenario)
+    assert "margin_px: 4" in text and "auto_methods" in text
+    assert load_scenario(data=text) == scenario

@@ -31,7 +31,8 @@ class DepthRefinementConfig:
     method: str = "auto"
     # The method "auto" uses per object id (measured on a validation render, docs/perception.md):
     # ICP for the peg (both ends of the shaft pin it down), the plane fit for the slab (ICP slides).
-    auto_methods: dict = field(default_factory=lambda: {1: "icp", 2: "fit"})
+    # Keyed by the object id as text (YAML map keys): "1" the peg, "2" the slab.
+    auto_methods: dict[str, str] = field(default_factory=lambda: {"1": "icp", "2": "fit"})
     # Primitive fits: inlier band (mm) of the robust fit and its iterations.
     fit_inlier_mm: float = 4.0
     fit_iterations: int = 4
@@ -59,7 +60,7 @@ class DepthRefinementConfig:
             raise ValueError(f"depth refinement: method must be 'ray', 'fit', 'icp' or 'auto', got {self.method!r}")
 
     def method_for(self, obj_id: int) -> str:
-        return self.auto_methods.get(obj_id, "fit") if self.method == "auto" else self.method
+        return self.auto_methods.get(str(obj_id), "fit") if self.method == "auto" else self.method
 
 
 @dataclass

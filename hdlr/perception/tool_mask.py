@@ -12,7 +12,6 @@ Each part is a convex point set (the peg is convex; boxes and cylinders are), so
 convex hull of its projected vertices. Points behind the near plane are dropped.
 """
 
-from __future__ import annotations
 
 import dataclasses
 from pathlib import Path

@@ -202,3 +202,44 @@ def test_unknown_backend_raises(rendered):
     accumulator.add_frame(frames[0][0], frames[0][1])
     with pytest.raises(ValueError, match="unknown odometry backend"):
         accumulator.add_frame(frames[1][0], frames[1][1])
+
+
+def _fresh_opencv_odometry(src, dst, K, config):
+    """The step as it was before the configured cv2.Odometry was kept: a new one per pair."""
+    import cv2
+
+    settings = cv2.OdometrySettings()
+    settings.setCameraMatrix(np.asarray(K, dtype=np.float32))
+    settings.setMinDepth(config.min_depth)
+    settings.setMaxDepth(config.max_depth)
+    settings.setMaxDepthDiff(config.max_depth_difference)
+    settings.setMaxTranslation(config.max_translation_per_frame)
+    settings.setMaxRotation(config.max_rotation_per_frame_deg)
+    settings.setIterCounts(np.array(config.iteration_counts, dtype=np.int32).reshape(-1, 1))
+    odometry = cv2.Odometry(cv2.OdometryType_RGB_DEPTH, settings, cv2.OdometryAlgoType_COMMON)
+    frames = [cv2.OdometryFrame(image=cv2.cvtColor(f.gray, cv2.COLOR_GRAY2BGR), depth=f.depth,
+                                mask=np.where(f.depth > 0, 255, 0).astype(np.uint8))
+              for f in (src, dst)]
+    odometry.prepareFrames(*frames)
+    ok, Rt = odometry.compute(*frames)
+    return bool(ok), np.asarray(Rt, dtype=float)
+
+
+def test_kept_opencv_odometry_repeats_a_fresh_one_exactly(rendered):
+    """The configured cv2.Odometry is kept between frames (for speed: cv2 then reuses its
+    normals computer); every result is bit for bit what a fresh one gives, in any order and
+    with other settings in between."""
+    from hdlr.perception.odometry import _odometry_opencv, prepare_rgbd_frame
+
+    scene, _, frames = rendered
+    mask = frames[0][2] != 50
+    config = VisualOdometryConfig()
+    other = VisualOdometryConfig(max_depth_difference=0.05, iteration_counts=[5, 5, 5])
+    prepared = [prepare_rgbd_frame(color, depth, mask, config)[0] for color, depth, _ in frames]
+    pairs = [(i, i - 1) for i in range(1, 6)] + [(4, 0), (2, 5), (1, 0)]
+    for k, (i, j) in enumerate(pairs):
+        settings = other if k % 3 == 2 else config
+        ok, Rt = _odometry_opencv(prepared[i], prepared[j], scene.K, settings)
+        ok_fresh, Rt_fresh = _fresh_opencv_odometry(prepared[i], prepared[j], scene.K, settings)
+        assert ok == ok_fresh
+        np.testing.assert_array_equal(Rt, Rt_fresh)

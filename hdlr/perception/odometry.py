@@ -9,6 +9,7 @@ state in its Context; `RgbdOdometryAccumulator` wraps it for scripts and noteboo
 """
 
 import dataclasses
+import threading
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
@@ -111,20 +112,43 @@ def prepare_rgbd_frame(color: np.ndarray, depth: np.ndarray, valid_mask: np.ndar
     return RgbdFrame(rgb=rgb, gray=gray, depth=depth), ""
 
 
+# One configured cv2.Odometry per thread and settings: its first use builds the per-pixel
+# normals computer of the image size and K (half the cost of a frame pair at 640x480), which
+# cv2 keeps and reuses, a pure function of those settings. Per thread: that member is mutable.
+_OPENCV_ODOMETRY = threading.local()
+
+
+def _opencv_odometry(K: np.ndarray, config: VisualOdometryConfig):
+    key = (np.asarray(K, dtype=np.float32).tobytes(), config.min_depth, config.max_depth,
+           config.max_depth_difference, config.max_translation_per_frame,
+           config.max_rotation_per_frame_deg, tuple(config.iteration_counts))
+    cache = getattr(_OPENCV_ODOMETRY, "by_settings", None)
+    if cache is None:
+        cache = _OPENCV_ODOMETRY.by_settings = {}
+    if key not in cache:
+        import cv2
+
+        settings = cv2.OdometrySettings()
+        settings.setCameraMatrix(np.asarray(K, dtype=np.float32))
+        settings.setMinDepth(config.min_depth)
+        settings.setMaxDepth(config.max_depth)
+        settings.setMaxDepthDiff(config.max_depth_difference)
+        settings.setMaxTranslation(config.max_translation_per_frame)
+        settings.setMaxRotation(config.max_rotation_per_frame_deg)
+        settings.setIterCounts(np.array(config.iteration_counts, dtype=np.int32).reshape(-1, 1))
+        if len(cache) >= 8:  # a sweep over settings must not grow without bound
+            cache.clear()
+        cache[key] = cv2.Odometry(cv2.OdometryType_RGB_DEPTH, settings,
+                                  cv2.OdometryAlgoType_COMMON)
+    return cache[key]
+
+
 def _odometry_opencv(src: RgbdFrame, dst: RgbdFrame, K: np.ndarray,
                      config: VisualOdometryConfig) -> tuple[bool, np.ndarray]:
     """cv2.Odometry returns Rt with Rt · p_src = p_dst (points in camera coordinates)."""
     import cv2
 
-    settings = cv2.OdometrySettings()
-    settings.setCameraMatrix(np.asarray(K, dtype=np.float32))
-    settings.setMinDepth(config.min_depth)
-    settings.setMaxDepth(config.max_depth)
-    settings.setMaxDepthDiff(config.max_depth_difference)
-    settings.setMaxTranslation(config.max_translation_per_frame)
-    settings.setMaxRotation(config.max_rotation_per_frame_deg)
-    settings.setIterCounts(np.array(config.iteration_counts, dtype=np.int32).reshape(-1, 1))
-    odometry = cv2.Odometry(cv2.OdometryType_RGB_DEPTH, settings, cv2.OdometryAlgoType_COMMON)
+    odometry = _opencv_odometry(K, config)
     # The frame constructor's positional order is (depth, image, mask): pass keywords. The mask
     # must be 0/255, a 0/1 mask makes the RGB part fail.
     frames = [cv2.OdometryFrame(image=cv2.cvtColor(f.gray, cv2.COLOR_GRAY2BGR), depth=f.depth,

@@ -21,6 +21,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from hdlr.diagrams.crane_station import FLANGE_BODY
+from hdlr.diagrams.faults import FaultSystems, add_faults
 from hdlr.diagrams.scene import nominal_peg_mount
 from hdlr.diagrams.vision_station import VisionStation, add_vision_station
 from hdlr.models.objects import PEG_OBJ_ID, SLAB_OBJ_ID, hole_frames
@@ -47,6 +48,7 @@ class Pipeline:
     X_O2Hk: RigidTransform
     X_CO1_nominal: RigidTransform
     scenario: Scenario
+    faults: FaultSystems | None = None  # the injected faults (hdlr.diagrams.faults)
 
 
 def make_estimator(scenario: Scenario, vision: VisionStation):
@@ -150,8 +152,10 @@ def add_pipeline(builder: DiagramBuilder, scenario: Scenario, meshcat=None, esti
 
     calibrator, calibration = add_calibrator(builder, vision, sequencer, scenario)
     builder.Connect(calibration, sequencer.calibration_input)
-    return Pipeline(vision, estimator, pose_estimator, checker, gma, sequencer, calibrator,
-                    calibration, holes[k], X_CO1_nominal, scenario)
+    pipeline = Pipeline(vision, estimator, pose_estimator, checker, gma, sequencer, calibrator,
+                        calibration, holes[k], X_CO1_nominal, scenario)
+    pipeline.faults = add_faults(builder, scenario, pipeline)
+    return pipeline
 
 
 def make_pipeline(scenario: Scenario, meshcat=None, estimator=None, add_calibrator=None

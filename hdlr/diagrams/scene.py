@@ -199,9 +199,12 @@ def add_slab_stand(plant, scene_graph, slab_body, height, name="slab_stand"):
                     [0.2, 0.2, 0.22, 1.0])
 
 
-def add_scene(builder, plant, scene_graph, config: SceneConfig, peg_parent_frame=None, generator=None):
+def add_scene(builder, plant, scene_graph, config: SceneConfig, peg_parent_frame=None, generator=None,
+              slab_mount=None):
     """Adds the renderer, room, slab (welded to the world at X_WO2) and, if given a frame, the peg.
 
+    `slab_mount(plant, slab_body, X_WO2)`, if given, mounts the slab instead of the weld (the
+    slab-bump fault's joint, hdlr.diagrams.faults.slab_mount).
     Call before plant.Finalize(). The peg mount is the nominal X_FO1 times an
     offset drawn from `generator` (np.random.Generator; no offset without one).
     Returns SceneObjects.
@@ -212,7 +215,10 @@ def add_scene(builder, plant, scene_graph, config: SceneConfig, peg_parent_frame
     objects = config.objects
     X_WO2 = transform_from(objects.p_WO2, objects.rpy_WO2_deg)
     slab_body = add_slab_body(plant, scene_graph)
-    plant.WeldFrames(plant.world_frame(), slab_body.body_frame(), X_WO2)
+    if slab_mount is None:
+        plant.WeldFrames(plant.world_frame(), slab_body.body_frame(), X_WO2)
+    else:
+        slab_mount(plant, slab_body, X_WO2)
     if objects.slab_stand:
         add_slab_stand(plant, scene_graph, slab_body, X_WO2.translation()[2] - SlabGeometry().height / 2)
     peg_body, X_FO1 = None, None

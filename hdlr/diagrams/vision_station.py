@@ -16,6 +16,7 @@ from pydrake.systems.sensors import RgbdSensor
 from hdlr.diagrams.camera import add_rgbd_sensor
 from hdlr.diagrams.crane_control import CraneControl, add_crane_control
 from hdlr.diagrams.crane_station import FLANGE_BODY, TCP_FRAME
+from hdlr.diagrams.faults import slab_mount
 from hdlr.diagrams.scene import SceneObjects, add_scene
 from hdlr.scenario import Scenario
 
@@ -49,7 +50,7 @@ def add_vision_station(
         flange = plant.GetBodyByName(FLANGE_BODY, model).body_frame()
         added["scene"] = add_scene(
             builder, plant, scene_graph, scenario.scene, peg_parent_frame=flange,
-            generator=peg_mount_generator(scenario),
+            generator=peg_mount_generator(scenario), slab_mount=slab_mount(scenario),
         )
 
     control = add_crane_control(builder, scenario, meshcat, plant_setup=setup)

@@ -24,6 +24,7 @@ from hdlr.scenario.crane import (
     TrajectoryConfig,
     VisualizationConfig,
 )
+from hdlr.scenario.faults import FaultsConfig
 from hdlr.scenario.task import CalibrationSection, CaseConfig, PerceptionConfig
 from hdlr.scenario.vision import CameraConfig, SceneConfig, odometry_camera
 from hdlr.sequencing import SequencerConfig
@@ -60,6 +61,8 @@ class Scenario:
     gma: GmaConfig = dataclasses.field(default_factory=GmaConfig)
     sequencer: SequencerConfig = dataclasses.field(default_factory=SequencerConfig)
     case: CaseConfig = dataclasses.field(default_factory=CaseConfig)
+    # Faults injected into the case (hdlr/scenario/faults.py, docs/faults.md); none by default.
+    faults: FaultsConfig = dataclasses.field(default_factory=FaultsConfig)
 
 
 def load_scenario(filename: str | Path | None = None, *,

@@ -20,17 +20,24 @@ def register(subparsers) -> None:
     parser.add_argument("--workers", type=int, default=2, help="parallel processes (default 2; 1: in this process)")
     parser.add_argument("--ray-address", default=None,
                         help="run the cases as Ray tasks on this existing cluster ('host:port' or 'auto')")
+    parser.add_argument("--faults", default=None,
+                        help="inject one fault per case, cycled over this comma-separated list of "
+                             "names (or 'all'); writes faults.json and faults.md (docs/faults.md)")
     parser.add_argument("--quiet", action="store_true")
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
     from hdlr.experiments.campaign import campaign
+    from hdlr.experiments.outcomes import fault_table, parse_fault_list
 
+    faults = parse_fault_list(args.faults)
     rows, table, mean = campaign(scenario_from_args(args), args.cases, args.seed, args.out, args.workers,
                                  args.ray_address, progress=not args.quiet, overwrite=args.overwrite,
-                                 resume=args.resume)
+                                 resume=args.resume, faults=faults)
     print(table)
+    if faults:
+        print(fault_table(rows))
     estimators = ", ".join(sorted({str(r.get("estimator", "?")) for r in rows}))
     odometry = ", ".join(sorted({str(r.get("odometry", "?")) for r in rows}))
     print(f"{mean['success']} succeeded, {mean['unsafe']} unsafe, estimator {estimators}, odometry "

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from hdlr.experiments.job_pool import run_jobs
+from hdlr.experiments.outcomes import case_fault, fault_counts, fault_table
 from hdlr.experiments.positioning import run_case
 from hdlr.scenario import Scenario
 
@@ -36,7 +37,7 @@ CASES_DIR = "cases"
 MANIFEST = "campaign.json"
 BASE_SCENARIO = "base_scenario.json"
 # What a campaign writes at its end, rebuilt from the case files.
-RESULT_FILES = ("cases.json", "summary.json", "table.md")
+RESULT_FILES = ("cases.json", "summary.json", "table.md", "faults.json", "faults.md")
 
 
 def _initial_view_ok(scenario: Scenario, margin_px: float) -> bool:
@@ -113,10 +114,28 @@ def scenario_json(scenario: Scenario) -> str:
     return json.dumps(dataclasses.asdict(scenario), sort_keys=True, indent=1) + "\n"
 
 
-def campaign_manifest(base: Scenario, cases: int, seed: int) -> dict:
-    """What makes two campaigns the same: the seed, the number of cases, the base scenario."""
-    return {"seed": int(seed), "cases": int(cases),
-            "base_scenario_sha256": hashlib.sha256(scenario_json(base).encode()).hexdigest()}
+def campaign_manifest(base: Scenario, cases: int, seed: int, faults=()) -> dict:
+    """What makes two campaigns the same: the seed, the number of cases, the base scenario and
+    the faults cycled over the cases (listed only when there are any)."""
+    manifest = {"seed": int(seed), "cases": int(cases),
+                "base_scenario_sha256": hashlib.sha256(scenario_json(base).encode()).hexdigest()}
+    if faults:
+        manifest["faults"] = list(faults)
+    return manifest
+
+
+def assign_faults(cases: list[Scenario], faults) -> None:
+    """Case k (from 1) gets the fault faults[(k - 1) % len(faults)] alone, cycled over the
+    list (so `--cases 55 --faults all` runs each of the 11 faults in 5 cases), with the base
+    scenario's parameters of that fault if it has them, else its defaults."""
+    from hdlr.scenario.faults import FAULT_TYPES, FaultsConfig
+
+    for k, scenario in enumerate(cases, start=1):
+        if not faults:
+            return
+        name = faults[(k - 1) % len(faults)]
+        section = getattr(scenario.faults, name) or FAULT_TYPES[name]()
+        scenario.faults = FaultsConfig(**{name: section})
 
 
 def _campaign_id(manifest: dict) -> str:
@@ -181,6 +200,8 @@ def run_campaign(cases: list[Scenario], out=None, workers: int = 1, ray_address:
 
 def _print_progress(r: dict, total: int) -> None:
     notes = [f"{r['unsafe']} unsafe"] if r.get("unsafe") else []
+    if r.get("fault", "none") != "none":
+        notes.append(f"fault {r['fault']}: {r.get('outcome')}")
     if r.get("attempts", 1) > 1:
         notes.append(f"retried after {r.get('retried_after')}")
     print(f"  case {r['case']}/{total}: {'ok' if r.get('success') else 'FAIL'} "
@@ -296,7 +317,8 @@ def _prepare_out(out: Path, manifest: dict, resume: bool, overwrite: bool) -> No
 
 def campaign(base: Scenario, cases: int, seed: int, out, workers: int = 2, ray_address: str | None = None,
              progress: bool = True, overwrite: bool = False, resume: bool = False,
-             job: Callable[[int, Scenario], dict] = run_one) -> tuple[list[dict], str, dict]:
+             job: Callable[[int, Scenario], dict] = run_one, faults=()
+             ) -> tuple[list[dict], str, dict]:
     """`hdlr campaign`: makes and runs the cases, writes cases/case_NNN.json as each finishes,
     then rebuilds cases.json, summary.json and table.md from all case files; returns (rows,
     table, mean row).
@@ -305,17 +327,24 @@ def campaign(base: Scenario, cases: int, seed: int, out, workers: int = 2, ray_a
     never overwritten by accident) or `resume`: then only the cases without a finished row are
     run (an error row is run again, its error kept as `earlier_error`), and `out` must hold
     the same campaign (seed, cases, base scenario). `job(case, scenario) -> row` runs one case
-    (default `run_one`; tests pass another module-level function)."""
+    (default `run_one`; tests pass another module-level function). With `faults` (names from
+    hdlr.scenario.faults), case k runs with fault k cycled over the list (`assign_faults`), and
+    faults.json (fault -> outcome counts) and faults.md (the fault x outcome table) are written."""
     out = Path(out)
-    manifest = campaign_manifest(base, cases, seed)
+    faults = list(faults)
+    manifest = campaign_manifest(base, cases, seed, faults)
     _prepare_out(out, manifest, resume, overwrite)
     _write_text(out / BASE_SCENARIO, scenario_json(base))
     stamp = {"campaign": _campaign_id(manifest)}
     scenarios = make_cases(base, cases, seed)
+    assign_faults(scenarios, faults)
     kept = [k for k in range(1, cases + 1) if finished_row(out, k, stamp["campaign"]) is not None]
     todo = [k for k in range(1, cases + 1) if k not in kept]
     notes = {k: {"earlier_error": row.get("reason")} for k in todo
              if (row := _read_row(case_file(out, k))) is not None and row.get("phase") == "error"}
+    if faults:  # an error row, too, says which fault its case ran with
+        for k in todo:
+            notes.setdefault(k, {})["fault"] = case_fault(scenarios[k - 1])
     if progress and kept:
         print(f"  resuming: {len(kept)} of {cases} cases already finished, {len(todo)} to run", flush=True)
     start = time.perf_counter()
@@ -351,4 +380,10 @@ def campaign(base: Scenario, cases: int, seed: int, out, workers: int = 2, ray_a
                 "the simulator; unsafe = unsafe motions counted from the logged references and the "
                 "true geometry (hdlr.experiments.safety), "
                 f"{mean['unsafe']} in all.\n\n" + table + "\n")
+    if faults:
+        _write_json(out / "faults.json", fault_counts(rows))
+        _write_text(out / "faults.md", f"# hdlr campaign faults: {len(rows)} cases, seed {seed}, "
+                    f"estimator {', '.join(estimators)}, odometry {odometry}\n\n{note}One fault "
+                    "per case, cycled over the list; outcomes as in docs/faults.md.\n\n"
+                    + fault_table(rows) + "\n")
     return rows, table, mean

@@ -11,6 +11,7 @@ from hdlr import alignment, gma
 from hdlr.diagrams.crane_control import motion_limits
 from hdlr.diagrams.pipeline import Pipeline
 from hdlr.experiments.loggers import RunLogs
+from hdlr.experiments.outcomes import case_fault, case_outcome
 from hdlr.experiments.safety import unsafe_events, unsafe_summary
 from hdlr.kinematics import rotation_angle
 from hdlr.models.objects import PegGeometry, hole_diameters
@@ -100,7 +101,7 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
         filt_z = p_C[np.searchsorted(times, common), 2]
         gma_delay["measured_lag_s"] = gma.measured_lag_s(common, raw_z, filt_z)
     odometry = scenario.perception.odometry
-    return {
+    summary = {
         "estimator": source,
         "estimator_note": ("ORACLE: ground truth + configured noise, not a perception result"
                            if source == "oracle" else "trained networks"),
@@ -139,7 +140,10 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
         "gma": gma_delay,
         "sim_time_s": sim_time,
         "wall_time_s": wall,
+        "fault": case_fault(scenario),
     }
+    summary["outcome"] = case_outcome(summary)
+    return summary
 
 
 def calibration_summary(result, logs: RunLogs, start_time) -> dict:

@@ -52,6 +52,12 @@ def garbage_image(rgba: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
+def garbage_depth(depth: np.ndarray, rng: np.random.Generator, low_m: float = 0.3,
+                  high_m: float = 5.0) -> np.ndarray:
+    """Uniform noise depths in [low_m, high_m] (a corrupted stream)."""
+    return rng.uniform(low_m, high_m, size=depth.shape).astype(depth.dtype)
+
+
 def region_pixels(shape, region) -> tuple[slice, slice]:
     """(rows, cols) of the rectangle [u_low, v_low, u_high, v_high] given in image fractions."""
     height, width = shape[:2]

@@ -62,3 +62,24 @@ def test_slab_bumped_20_mm_mid_task_is_followed():
     assert bumped and bumped[0] > summary["phases"]["position"]["start_s"]
     assert summary["fault"] == "slab_bump" and summary["outcome"] == "recovered", summary["reason"]
     assert summary["true_lateral_error_final_mm"] < summary["hole_radial_clearance_mm"]
+
+
+def test_the_occluder_is_rendered_crossing_the_view():
+    from hdlr.diagrams.crane_station import set_crane_configuration
+
+    scenario = load_scenario(data=ORACLE + [
+        "{faults: {occluder: {phase: '', start_s: 0.0, duration_s: 2.0}}}"])
+    diagram, pipeline = make_pipeline(scenario)
+    context = diagram.CreateDefaultContext()
+    set_crane_configuration(pipeline.vision.control.station, context,
+                            np.radians(scenario.crane.initial_joint_angles_deg))
+    camera = pipeline.vision.camera
+    covered = []
+    for t in (0.5, 1.0, 1.5, 2.5):  # a quarter, half, three quarters through; then gone
+        context.SetTime(t)
+        image = camera.color_image_output_port().Eval(camera.GetMyContextFromRoot(context)).data
+        row = image[image.shape[0] // 2, :, :3].astype(int)
+        board = (row[:, 0] < 130) & (row[:, 0] - row[:, 2] > 40)  # the brown board
+        covered.append([board[int(f * image.shape[1])] for f in (0.25, 0.5, 0.75)])
+    assert covered == [[True, False, False], [False, True, False], [False, False, True],
+                       [False, False, False]]

@@ -33,12 +33,13 @@ def test_fault_window_from_the_sequencer_status():
     context = dut.CreateDefaultContext()
     status = SequencerStatus(phase="position", phase_start=(("orientation", 0.0), ("position", 10.0)))
     dut.status_input.FixValue(context, status)
-    for t, active, elapsed in ((10.5, 0, 0.0), (11.0, 1, 0.0), (12.5, 1, 1.5), (13.0, 0, 2.0)):
+    for t, active, elapsed in ((10.5, 0, -0.5), (11.0, 1, 0.0), (12.5, 1, 1.5), (13.0, 0, 2.0)):
         context.SetTime(t)
         assert dut.active_output.Eval(context)[0] == active
         assert dut.elapsed_s_output.Eval(context)[0] == pytest.approx(elapsed)
     dut.status_input.FixValue(context, SequencerStatus())  # the phase has not begun
     assert dut.active_output.Eval(context)[0] == 0
+    assert dut.elapsed_s_output.Eval(context)[0] == -math.inf
     with pytest.raises(ValueError, match="phase"):
         FaultWindow("approach", 1.0, 2.0)
 
@@ -63,7 +64,7 @@ def test_camera_faults(mode):
     elif mode == "lighting":
         assert (color[..., :3] == 50).all() and (d == 2).all()
     else:
-        assert color[..., :3].std() > 30 and (d == 2).all()
+        assert color[..., :3].std() > 30 and d.std() > 0.5 and 0.3 <= d.min() <= d.max() <= 5.0
 
 
 def advance(dut, context, t):
@@ -77,14 +78,23 @@ def test_frozen_frame_repeats_the_last_frame_before_the_fault():
     dut = CameraFaults("frozen", 0.3)
     context = dut.CreateDefaultContext()
     first, later = images(10, 1.0), images(200, 3.0)
+    dut.color_image_input.FixValue(context, later[0])
+    dut.depth_image_input.FixValue(context, later[1])
+    dut.active_input.FixValue(context, [0.0])
+    dut.elapsed_s_input.FixValue(context, [-5.0])  # long before the fault: nothing latched
+    context = advance(dut, context, 0.31)
+    dut.active_input.FixValue(context, [1.0])
+    assert dut.color_image_output.Eval(context).width() == 0  # no frame held yet
+    dut.active_input.FixValue(context, [0.0])
     dut.color_image_input.FixValue(context, first[0])
     dut.depth_image_input.FixValue(context, first[1])
-    dut.active_input.FixValue(context, [0.0])
-    context = advance(dut, context, 0.31)  # latched at 0 and 0.3
+    dut.elapsed_s_input.FixValue(context, [-0.3])  # the fault begins in 0.3 s: latched at 0.6
+    context = advance(dut, context, 0.61)
     dut.color_image_input.FixValue(context, later[0])
     dut.depth_image_input.FixValue(context, later[1])
     dut.active_input.FixValue(context, [1.0])
-    context = advance(dut, context, 0.62)  # the fault is on: nothing more is latched
+    dut.elapsed_s_input.FixValue(context, [0.0])
+    context = advance(dut, context, 0.92)  # the fault is on: nothing more is latched
     assert (dut.color_image_output.Eval(context).data == 10).all()
     assert (dut.depth_image_output.Eval(context).data == 1.0).all()
     dut.active_input.FixValue(context, [0.0])

@@ -115,7 +115,9 @@ def add_faults(builder: DiagramBuilder, scenario: Scenario, pipeline) -> FaultSy
         if getattr(config, name) is None:
             continue
         fault, on = window(name)
-        for camera, period in streams:
+        # The odometry runs only while calibrating: a fault of another phase skips its stream
+        # (a frozen frame would otherwise latch 640x480 images at 30 Hz for nothing).
+        for camera, period in streams[:1] if fault.phase in ("orientation", "position") else streams:
             systems[f"{name}/{camera.get_name()}"] = _add_camera_faults(
                 builder, camera, on, CameraFaults(
                     mode, period, region=getattr(fault, "region", (0.25, 0.25, 0.75, 0.75)),
@@ -183,6 +185,8 @@ def _add_camera_faults(builder, camera, window, system: CameraFaults, name: str)
     _reroute(builder, camera.depth_image_32F_output_port(), system.depth_image_input,
              system.depth_image_output)
     builder.Connect(window.active_output, system.active_input)
+    if system.elapsed_s_input is not None:
+        builder.Connect(window.elapsed_s_output, system.elapsed_s_input)
     return system
 
 

@@ -7,7 +7,8 @@ When a fault strikes is counted from the start of a task phase (`phase`: "orient
 "calibration" or "position"; "" counts from the simulation's start), because the phases start at
 different times in every campaign case: "1 s into the position phase" lands mid-approach in every
 case, where a fixed time would fall in a different phase from case to case. The defaults put each
-fault where it matters (docs/faults.md lists the expected outcome of each).
+fault where it matters (docs/faults.md lists the expected outcome of each). The image faults act on
+the pose-estimation stream, and on the odometry stream too when their phase is calibration.
 """
 
 import dataclasses
@@ -26,12 +27,12 @@ class FaultTiming:
 
 @dataclasses.dataclass
 class CameraBlackout(FaultTiming):
-    """Both camera streams deliver black images (a cable or power glitch)."""
+    """The camera delivers black images with no depth (a cable or power glitch)."""
 
 
 @dataclasses.dataclass
 class FrozenFrame(FaultTiming):
-    """Both streams repeat the last frame before the fault (a hung driver)."""
+    """The camera repeats the last frame before the fault (a hung driver)."""
 
 
 @dataclasses.dataclass
@@ -83,12 +84,15 @@ class NanEstimate(FaultTiming):
 
 @dataclasses.dataclass
 class OdometryFailure(FaultTiming):
-    """The odometry's input fails mid-calibration: garbage frames (uniform noise) on the visual
-    odometry's stream, or, with the oracle odometry, its camera pose frozen (tracking lost)."""
+    """The odometry's input fails mid-calibration: garbage frames (uniform noise in colour and
+    depth) on the visual odometry's stream, or, with the oracle odometry, its camera pose frozen
+    (tracking lost)."""
 
     phase: str = "calibration"
     start_s: float = 1.0
-    duration_s: float = 2.0
+    # 3 s of the ~9.6 s recording: about 30 % of the frames, more than the calibrator accepts
+    # failed (calibration.max_vo_failure_fraction, 20 %).
+    duration_s: float = 3.0
     # Seed offset of the garbage frames (combined with the scenario seed).
     seed: int = 11
 

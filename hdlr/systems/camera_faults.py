@@ -20,14 +20,16 @@ class CameraFaults(LeafSystem):
         - color_image
         - depth_image_32f
         - active
+        - elapsed_s (frozen only)
         output_ports:
         - color_image
         - depth_image_32f
 
     Modes (hdlr.faults): "blackout" (black colour, no depth returns), "frozen" (the last frame
-    before the fault, latched at the consumer's `period_s`), "depth_dropout" (no returns in
-    `region`), "lighting" (colour times `gain`), "garbage" (uniform noise, drawn from `seed` and
-    the frame time). Images are made only when a consumer asks for them.
+    before the fault, latched at the consumer's `period_s` in the two periods before it begins,
+    from the FaultWindow's ``elapsed_s``, so no frame is rendered for it otherwise), "depth_dropout" (no returns in
+    `region`), "lighting" (colour times `gain`), "garbage" (uniform noise in colour and depth, drawn
+    from `seed` and the frame time). Images are made only when a consumer asks for them.
     """
 
     def __init__(self, mode: str, period_s: float, region=(0.25, 0.25, 0.75, 0.75),
@@ -41,8 +43,10 @@ class CameraFaults(LeafSystem):
         self.depth_image_input = self.DeclareAbstractInputPort(
             "depth_image_32f", Value(ImageDepth32F()))
         self.active_input = self.DeclareVectorInputPort("active", 1)
-        self._frame = None
+        self._frame = self.elapsed_s_input = None
+        self._period = float(period_s)
         if mode == "frozen":
+            self.elapsed_s_input = self.DeclareVectorInputPort("elapsed_s", 1)
             self._frame = (self.DeclareAbstractState(Value(ImageRgba8U())),
                            self.DeclareAbstractState(Value(ImageDepth32F())))
             self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._latch)
@@ -56,7 +60,8 @@ class CameraFaults(LeafSystem):
 
     def _latch(self, context, state):
         # The frame a frozen stream repeats: the last one taken before the fault began.
-        if not self._active(context):
+        elapsed = self.elapsed_s_input.Eval(context)[0]
+        if -2.0 * self._period - 1e-9 <= elapsed < -1e-9 and not self._active(context):
             state.get_mutable_abstract_state(int(self._frame[0])).set_value(
                 self.color_image_input.Eval(context))
             state.get_mutable_abstract_state(int(self._frame[1])).set_value(
@@ -81,8 +86,12 @@ class CameraFaults(LeafSystem):
 
     def _calc_depth(self, context, output):
         image = self.depth_image_input.Eval(context)
-        if not self._active(context) or self._mode in ("lighting", "garbage"):
+        if not self._active(context) or self._mode == "lighting":
             output.set_value(image)
+            return
+        if self._mode == "garbage":
+            rng = np.random.default_rng([self._seed, int(round(context.get_time() * 1e3)), 1])
+            output.set_value(_depth(faults.garbage_depth(image.data, rng)))
             return
         if self._mode == "frozen":
             output.set_value(context.get_abstract_state(int(self._frame[1])).get_value())

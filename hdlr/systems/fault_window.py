@@ -21,7 +21,8 @@ class FaultWindow(LeafSystem):
         - elapsed_s
 
     ``active`` is 1 from ``phase_start[phase] + start_s`` for ``duration_s`` (hdlr.faults.
-    fault_active), else 0; ``elapsed_s`` is the time since the fault began (0 before). The
+    fault_active), else 0; ``elapsed_s`` is the time since the fault began (negative before it,
+    -inf while its phase has not begun), so a system can prepare just before it. The
     sequencer's ``status`` is a state output, so reading it here closes no algebraic loop.
     """
 
@@ -47,4 +48,4 @@ class FaultWindow(LeafSystem):
 
     def _calc_elapsed(self, context, output: BasicVector):
         start = fault_start_time(self._starts(context), self._phase, self._start)
-        output.SetFromVector(np.array([max(0.0, context.get_time() - start)]))
+        output.SetFromVector(np.array([context.get_time() - start]))

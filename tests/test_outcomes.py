@@ -12,6 +12,7 @@ from hdlr.experiments.outcomes import (
     case_outcome,
     fault_counts,
     fault_table,
+    oracle_note,
     parse_fault_list,
 )
 from hdlr.scenario import load_scenario
@@ -57,6 +58,9 @@ def test_fault_table_from_rows():
     table = fault_table(rows).splitlines()
     assert table[0] == "| fault | cases | " + " | ".join(OUTCOMES) + " | abort reasons |"
     assert "| nan_estimate | 2 | 1 | 1 | 0 | 0 | vision lost |" in table
+    assert oracle_note(rows) == ""
+    assert "occluder" in oracle_note([{"fault": "occluder", "estimator": "oracle"}])
+    assert oracle_note([{"fault": "occluder", "estimator": "network"}]) == ""
 
 
 # A campaign job (module level: worker processes import it by name): the outcome each fault's

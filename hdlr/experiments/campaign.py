@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from hdlr.experiments.job_pool import run_jobs
-from hdlr.experiments.outcomes import case_fault, fault_counts, fault_table
+from hdlr.experiments.outcomes import case_fault, fault_counts, fault_table, oracle_note
 from hdlr.experiments.positioning import run_case
 from hdlr.scenario import Scenario
 
@@ -384,6 +384,6 @@ def campaign(base: Scenario, cases: int, seed: int, out, workers: int = 2, ray_a
         _write_json(out / "faults.json", fault_counts(rows))
         _write_text(out / "faults.md", f"# hdlr campaign faults: {len(rows)} cases, seed {seed}, "
                     f"estimator {', '.join(estimators)}, odometry {odometry}\n\n{note}One fault "
-                    "per case, cycled over the list; outcomes as in docs/faults.md.\n\n"
-                    + fault_table(rows) + "\n")
+                    "per case, cycled over the list; outcomes as in docs/faults.md. "
+                    + oracle_note(rows) + "\n\n" + fault_table(rows) + "\n")
     return rows, table, mean

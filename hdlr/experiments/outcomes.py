@@ -6,6 +6,8 @@ from __future__ import annotations
 from hdlr.scenario.faults import FAULT_NAMES
 
 OUTCOMES = ("recovered", "safe_abort", "unsafe", "silent_failure")
+# Faults that act on images alone: the oracle estimator (ground truth + noise) never looks.
+IMAGE_FAULTS = ("camera_blackout", "frozen_frame", "depth_dropout", "lighting_change", "occluder")
 
 
 def case_fault(scenario) -> str:
@@ -57,6 +59,17 @@ def fault_table(rows: list[dict]) -> str:
                      + " | ".join(str(per[o]) for o in OUTCOMES)
                      + f" | {'; '.join(reason[:80] for reason in reasons)} |")
     return "\n".join(lines)
+
+
+def oracle_note(rows: list[dict]) -> str:
+    """What an oracle-estimator fault table cannot say, or ''."""
+    seen = sorted({str(r.get("fault")) for r in rows if r.get("fault") in IMAGE_FAULTS
+                   and r.get("estimator") == "oracle"})
+    if not seen:
+        return ""
+    return (f"ORACLE estimator: the image faults ({', '.join(seen)}) do not reach its estimates "
+            "(it reads the true poses), and reach the visual odometry only during calibration; "
+            "their rows here test the rest of the loop, not perception.")
 
 
 def parse_fault_list(text: str | None) -> list[str]:

@@ -48,6 +48,7 @@ consistency: {upright_max_angle_deg: 15.0}
 gma: {weight: 0.3}
 sequencer: {hole_index: 2, samples_per_look: 9}
 case: {slab_x_range: [5.4, 5.5]}
+faults: {nan_estimate: {start_s: 2.5}}
 """
 
 
@@ -117,6 +118,18 @@ def test_perception_consistency_gma_and_sequencer(built):
     # The loop executes the calibration path with the scenario's path and execution settings.
     assert logic.path.execution.settle_time_s == 0.4
     assert logic.path.path.segment_lengths == [0.04, 0.15]
+
+
+def test_faults_reach_the_signal_path(built):
+    diagram, pipeline = built
+    assert set(pipeline.faults.systems) == {"nan_estimate"}
+    window = diagram.GetSubsystemByName("nan_estimate_window")
+    assert window._phase == "position" and window._start == 2.5
+    # The checker reads the estimates through the fault system.
+    feeds = {(dest.get_name(), int(i)): src.get_name()
+             for (dest, i), (src, _) in diagram.connection_map().items()}
+    assert feeds[("consistency_checker", int(pipeline.checker.estimates_input.get_index()))] \
+        == "nan_estimate"
 
 
 def test_calibration_phase(built, changed):

@@ -79,7 +79,9 @@ def slab_mount(scenario: Scenario):
 
 def _reroute(builder: DiagramBuilder, source, new_input, new_output) -> int:
     """Every input port fed by `source` is fed by `new_output` instead, and `source` feeds
-    `new_input`: the new system sits in the signal path. Returns how many inputs moved."""
+    `new_input`: the new system sits in the signal path (a second fault on the same port goes
+    in front of the first). Returns how many inputs moved; none is an error (a fault no one
+    would see)."""
     name, index = source.get_system().get_name(), source.get_index()
     moved = 0
     for (dest, dest_index), (src, src_index) in list(builder.connection_map().items()):
@@ -88,6 +90,9 @@ def _reroute(builder: DiagramBuilder, source, new_input, new_output) -> int:
             builder.Disconnect(source, port)
             builder.Connect(new_output, port)
             moved += 1
+    if moved == 0:
+        raise ValueError(f"fault: nothing reads {name}.{source.get_name()}, so a fault there "
+                         "would change nothing")
     builder.Connect(source, new_input)
     return moved
 

@@ -54,6 +54,12 @@ class SequencerConfig:
     max_command_rotation_deg: float = 25.0
     # Time for the calibrator to publish its result after the path (s).
     calibration_timeout_s: float = 10.0
+    # A calibrated camera rotation R_BC farther than this from the kinematic camera rotation
+    # (the encoders' R_BT at the path start; the camera is the nominal tcp frame) is refused
+    # (deg): mounting error (up to ~2 deg) and boom bending (~0.5 deg) stay well inside it, a
+    # calibration from failed odometry does not (measured: 169 deg from garbage frames that the
+    # odometry did not flag, docs/faults.md).
+    max_calibration_rotation_deg: float = 5.0
     # Held after convergence, for the last-5-s metrics (s).
     final_hold_s: float = 6.0
     # The whole task aborts when not finished by then (s of simulated time).
@@ -170,7 +176,7 @@ class LookThenMove:
         if step == "path":
             return self._follow_path(s, t, goal_status)
         if step == "calibrating":
-            return self._await_calibration(s, t, calibration)
+            return self._await_calibration(s, t, calibration, X_BT)
         if step == "looking":
             return self._look(s, t, estimates, X_BT, goal_status)
         return s
@@ -259,7 +265,7 @@ class LookThenMove:
             s = self._status(s, step="calibrating")
         return s
 
-    def _await_calibration(self, s, t, calibration):
+    def _await_calibration(self, s, t, calibration, X_BT):
         c = self.config
         if calibration is None or not hasattr(calibration, "success"):
             if t - s.path.end_time > c.calibration_timeout_s:
@@ -272,6 +278,12 @@ class LookThenMove:
         R = calibration.R_BC.matrix()
         if not np.all(np.isfinite(R)) or abs(np.linalg.det(R) - 1.0) > 1e-6:
             return self._abort(s, t, "calibration failed: non-finite or improper R_BC")
+        R_BT = s.path.waypoints[0].rotation() if s.path.waypoints else X_BT.rotation()
+        off = math.degrees(rotation_angle(calibration.R_BC, R_BT))
+        if off > c.max_calibration_rotation_deg:
+            return self._abort(s, t, f"calibration implausible: R_BC {off:.1f} deg from the "
+                                     f"kinematic camera rotation > {c.max_calibration_rotation_deg:g}"
+                                     " deg")
         s = self._next_phase(s, t, "position")
         # The first position look, like any look after a move, counts only estimates taken
         # after the crane settled at the end of the path.

@@ -140,6 +140,15 @@ def test_after_the_calibration_the_crane_settles_before_a_fresh_look():
     failed = types.SimpleNamespace(success=False, failure_reason="residual 7 mm")
     changes = logic.step(state, 8.35, estimates, X_BT, GoalStatus(), failed)
     assert changes["status"].reason == "calibration failed: residual 7 mm"
+    # A calibration far from the kinematic camera rotation is refused (failed odometry gave one
+    # 169 deg off); a mounting error of 2 deg is not.
+    wrong = types.SimpleNamespace(success=True, R_BC=X_BT.rotation() @ RollPitchYaw(0.2, 0, 0).ToRotationMatrix())
+    changes = logic.step(state, 8.35, estimates, X_BT, GoalStatus(), wrong)
+    assert changes["status"].phase == "aborted"
+    assert changes["status"].reason.startswith("calibration implausible: R_BC 11.5 deg from the kinematic")
+    mounted = types.SimpleNamespace(success=True,
+                                    R_BC=X_BT.rotation() @ RollPitchYaw(np.radians(2.0), 0, 0).ToRotationMatrix())
+    assert logic.step(state, 8.35, estimates, X_BT, GoalStatus(), mounted)["status"].phase == "position"
     result = types.SimpleNamespace(success=True, R_BC=X_BT.rotation())
     state = _apply(state, logic.step(state, 8.35, estimates, X_BT, GoalStatus(), result))
     assert state.status.phase == "position" and state.status.step == "settling"

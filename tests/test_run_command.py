@@ -26,12 +26,16 @@ sequencer:
 
 @pytest.fixture(scope="module")
 def case():
-    summary, logs, _ = run_case(load_scenario(data=SMALL), montage=False)
-    return summary, logs
+    observed = []  # (time, phase, finished) at the start and after every step
+    summary, logs, _ = run_case(
+        load_scenario(data=SMALL), montage=False,
+        observer=lambda context, status: observed.append(
+            (context.get_time(), status.phase, status.finished)))
+    return summary, logs, observed
 
 
 def test_end_to_end_oracle_case_succeeds(case):
-    summary, logs = case
+    summary, logs, _ = case
     assert summary["estimator"] == "oracle" and "ORACLE" in summary["estimator_note"]
     assert summary["success"], summary["reason"]
     assert summary["phase"] == "done" and summary["unsafe_commands"] == 0
@@ -52,11 +56,26 @@ def test_plots_and_report(case, tmp_path):
     from hdlr.experiments.plots import plot_case
     from hdlr.experiments.report import write_report
 
-    summary, logs = case
+    summary, logs, _ = case
     files = plot_case(logs, summary, tmp_path)
     write_report(summary, files, tmp_path)
     assert {"exp_roterror.png", "exp_poserror.png", "gma.png"} <= set(files)
     assert "oracle" in (tmp_path / "report.md").read_text()
+
+
+def test_observer_sees_every_step_and_phase(case):
+    """run_case's observer (what benchmarks/bench_closed_loop.py times phases with) runs at the
+    start and after every step of at most CASE_LOG_PERIOD_S, through the phases in order."""
+    from hdlr.experiments.loggers import CASE_LOG_PERIOD_S
+
+    summary, _, observed = case
+    times = [t for t, _, _ in observed]
+    assert times[0] == 0.0 and times[-1] == pytest.approx(summary["sim_time_s"])
+    assert max(b - a for a, b in zip(times, times[1:])) <= CASE_LOG_PERIOD_S + 1e-9
+    phases = [phase for _, phase, finished in observed if not finished]
+    order = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
+    assert order == ["orientation", "calibration", "position"]
+    assert observed[-1][2]  # the final hold runs after the task finished
 
 
 def test_oracle_odometry_is_labelled_and_unknown_odometry_refused():

@@ -127,8 +127,10 @@ def capture_view(pipeline: Pipeline, context, logs: RunLogs, label: str) -> None
     """Stores the pose camera's colour image with the latest accepted raw estimates (the
     filtered ones lag a moving camera) under `label`, for the montage."""
     camera, checker = pipeline.vision.camera, pipeline.checker
-    rgb = camera.color_image_output_port().Eval(
-        camera.GetMyContextFromRoot(context)).data[:, :, :3].copy()
+    import cv2
+
+    rgb = cv2.cvtColor(camera.color_image_output_port().Eval(
+        camera.GetMyContextFromRoot(context)).data, cv2.COLOR_RGBA2RGB)
     raw = checker.estimates_output.Eval(checker.GetMyContextFromRoot(context))
     e1, e2 = raw.get(PEG_OBJ_ID), raw.get(SLAB_OBJ_ID)
     logs.images[label] = (rgb, e1.X_CO if e1.valid else None, e2.X_CO if e2.valid else None)

@@ -29,10 +29,13 @@ _VIEW_ON_ENTERING = {"calibration": "after orientation", "position": "after cali
 
 
 def run_case(scenario: Scenario, meshcat=None, progress: bool = False, montage: bool = True,
-             estimator=None, add_calibrator=None) -> tuple[dict, RunLogs, str | None]:
+             estimator=None, add_calibrator=None, observer=None
+             ) -> tuple[dict, RunLogs, str | None]:
     """Simulates one case to the end of the task plus its final hold (one second after an
     abort); returns (summary, logs, replay html or None without `meshcat`). `estimator` and
-    `add_calibrator` replace the scenario's stages (see `hdlr.diagrams.pipeline`)."""
+    `add_calibrator` replace the scenario's stages (see `hdlr.diagrams.pipeline`).
+    ``observer(context, status)`` runs at the start and after every step with the sequencer's
+    status, reading only (benchmarks/bench_closed_loop.py times the phases with it)."""
     builder = DiagramBuilder()
     pipeline = add_pipeline(builder, scenario, meshcat, estimator, add_calibrator)
     loggers = add_case_loggers(builder, pipeline)
@@ -51,6 +54,8 @@ def run_case(scenario: Scenario, meshcat=None, progress: bool = False, montage: 
 
     def on_step(context):
         record_estimates(context)
+        if observer is not None:
+            observer(context, status(context))
         if not montage:
             return
         current = status(context)

@@ -119,6 +119,15 @@ class NetworkEstimator:
         return out
 
 
+def _rgb(rgba: np.ndarray) -> np.ndarray:
+    """The H×W×3 RGB of an RGBA image: cvtColor drops alpha 30x faster than a strided copy (the
+    same bytes)."""
+    import cv2
+
+    return (cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB) if rgba.size
+            else np.ascontiguousarray(rgba[:, :, :3]))
+
+
 @dataclasses.dataclass(frozen=True)
 class _EstimatorState:
     published: EstimateSet
@@ -195,9 +204,9 @@ class PoseEstimator(LeafSystem):
                 raw = self._estimator.estimate_from_truth(
                     self.body_poses_input.Eval(context), int(round(t / self._period)))
             else:
-                rgb = self.color_image_input.Eval(context).data[:, :, :3]
+                rgb = _rgb(self.color_image_input.Eval(context).data)
                 depth = self.depth_image_input.Eval(context).data[:, :, 0]
-                raw = self._estimator.estimate(np.ascontiguousarray(rgb), depth)
+                raw = self._estimator.estimate(rgb, depth)
         except Exception as error:  # a failing stage is reported, never raised into the loop
             raw = {i: (None, 0.0, f"not detected: estimator failed: {error}")
                    for i in self._obj_ids}

@@ -156,11 +156,10 @@ def test_network_settings_reach_the_estimator(built, changed):
 
 
 def test_visualization_move_and_case(changed):
-    from pydrake.geometry import Meshcat
-
     from hdlr.diagrams.crane_control import make_control_diagram
+    from hdlr.experiments.simulate import loopback_meshcat
 
-    meshcat = Meshcat()  # loopback only
+    meshcat = loopback_meshcat()
     diagram, control = make_control_diagram(changed, meshcat)
     visualizer = control.station.visualizer
     visualizer.StartRecording(False)

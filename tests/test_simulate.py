@@ -151,12 +151,11 @@ def test_the_replay_view_holds_the_scene():
 
 
 def test_replay_opens_framed_on_the_pipeline_scene():
-    from pydrake.geometry import Meshcat
-
     from hdlr.diagrams.pipeline import make_pipeline
+    from hdlr.experiments.simulate import loopback_meshcat
 
     scenario = load_scenario(data="perception: {estimator: oracle, odometry: oracle}")
-    meshcat = Meshcat()
+    meshcat = loopback_meshcat()
     diagram, pipeline = make_pipeline(scenario, meshcat)
     station = pipeline.vision.control.station
     run = simulate(diagram, scenario, station, end_time=0.05, meshcat=meshcat)
@@ -168,3 +167,22 @@ def test_replay_opens_framed_on_the_pipeline_scene():
     commands = [base64.b64decode(data) for data in re.findall(
         r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", run.replay)]
     assert any(b"set_target" in command for command in commands)  # the page opens aimed
+
+
+def test_the_replay_server_listens_on_loopback_only():
+    import os
+    import shutil
+    import subprocess
+
+    if shutil.which("ss") is None:
+        pytest.skip("ss (iproute2) is not installed: cannot list listening sockets")
+    from hdlr.experiments.simulate import loopback_meshcat
+
+    meshcat = loopback_meshcat()
+    port = meshcat.port()
+    listening = [line.split()[3] for line in subprocess.run(
+        ["ss", "-ltnH"], capture_output=True, text=True, check=True).stdout.splitlines()
+        if line.split()[3].endswith(f":{port}")]
+    assert listening, f"nothing listens on the meshcat port {port} (pid {os.getpid()})"
+    assert all(address.rsplit(":", 1)[0] in ("127.0.0.1", "[::1]", "[::ffff:127.0.0.1]")
+               for address in listening), listening

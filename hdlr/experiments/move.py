@@ -18,7 +18,7 @@ from hdlr.diagrams.crane_control import add_crane_control, export_control_ports
 from hdlr.experiments.loggers import add_pose_loggers, read_vector_logs
 from hdlr.experiments.plots import plot_move
 from hdlr.experiments.report import print_move_summary
-from hdlr.experiments.simulate import initial_configuration, simulate
+from hdlr.experiments.simulate import initial_configuration, loopback_meshcat, simulate
 from hdlr.kinematics import check_goal, rotation_angle
 from hdlr.scenario import Scenario
 
@@ -145,9 +145,7 @@ def run_move_and_report(scenario: Scenario, out: Path, replay: bool = True,
     out.mkdir(parents=True, exist_ok=True)
     meshcat = None
     if replay:
-        from pydrake.geometry import Meshcat
-
-        meshcat = Meshcat()
+        meshcat = loopback_meshcat()
     summary, logs, html = run_move(scenario, meshcat=meshcat, progress=progress)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     plot_move(logs, out / "move.png")

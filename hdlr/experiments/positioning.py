@@ -21,7 +21,7 @@ from hdlr.experiments.loggers import (
 from hdlr.experiments.metrics import summarize
 from hdlr.experiments.plots import plot_case
 from hdlr.experiments.report import print_summary, write_report
-from hdlr.experiments.simulate import simulate
+from hdlr.experiments.simulate import loopback_meshcat, simulate
 from hdlr.scenario import Scenario
 
 # Montage label of the view taken when the task enters a phase.
@@ -96,9 +96,7 @@ def run_case_and_report(scenario: Scenario, out: Path, replay: bool = True,
     out.mkdir(parents=True, exist_ok=True)
     meshcat = None
     if replay:
-        from pydrake.geometry import Meshcat
-
-        meshcat = Meshcat()
+        meshcat = loopback_meshcat()
     summary, logs, html = run_case(scenario, meshcat, progress=progress)
     if html is not None:
         (out / "replay.html").write_text(html)

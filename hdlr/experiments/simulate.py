@@ -90,6 +90,14 @@ class Progress:
               + (f"; {note.strip()}" if note else ""), file=self.stream, flush=True)
 
 
+def loopback_meshcat():
+    """A Meshcat server listening on localhost only (Drake's default listens on every interface):
+    the replay recorder of `hdlr move`, `hdlr run`, the tests and the notebooks."""
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    return Meshcat(MeshcatParams(host="localhost"))
+
+
 def initial_configuration(scenario: Scenario, station: CraneStation) -> np.ndarray:
     """The active joint angles the case starts at (rad), checked against the joint limits."""
     q0 = np.radians(scenario.crane.initial_joint_angles_deg)

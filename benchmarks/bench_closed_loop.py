@@ -89,7 +89,7 @@ def main():
         "setup_and_summary_wall_s": total_wall - stepping["wall_s"],
         "total_wall_s": total_wall,
         "total_cpu_s": total_cpu,
-        "perception_images": len(logs.raw),  # 1280x720 colour + depth renders and estimates
+        "perception_images": len(logs.raw),  # estimates published, one 1280x720 colour + depth each
         "load_average_before": list(load_before),
         "load_average_after": list(load_after),
         "machine": {

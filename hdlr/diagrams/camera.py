@@ -1,23 +1,9 @@
-"""The eye-in-hand RGB-D camera: intrinsics and the Drake RgbdSensor (the dataset's depth noise
-is hdlr.perception.dataset_noise).
+"""The eye-in-hand RGB-D camera as Drake cameras: CameraInfo, the render cameras and the
+RgbdSensor. The camera values and where they come from (LIPSedge AE470-like) are in
+hdlr/scenario/vision.py (CameraConfig); the dataset's depth noise is hdlr.perception.dataset_noise.
 
-Camera values (LIPSedge AE470-like). The AE470 is an active-stereo IR camera on
-the Intel RealSense D4 vision processor with a D455-class module: a
-global-shutter 1 MP colour sensor (OV9782, 1280x800, nominal 90 x 65 degree
-field of view), a 95 mm stereo baseline and a specified depth range of about
-0.4-6 m. The paper used it at 1280x720 for pose estimation and 640x480 for
-ORB-SLAM3. The nominal pinhole values below follow from that field of view:
-  1280x720: 90 degrees horizontal -> fx = fy = 640 / tan(45 deg) = 640 px
-            (a crop of the 1280x800 sensor, 58.7 degrees vertical).
-  640x480:  the 4:3 crop of the sensor scaled by 0.6 -> fx = fy = 384 px
-            (79.6 x 64.0 degrees); D455-class units report 380-390 px here.
-The principal point is the image centre with Drake's / OpenCV's convention that
-pixel centres sit at integer coordinates (cx = (width - 1) / 2). These are
-nominal data-sheet values, not a calibration of the paper's unit (which is not
-published); a real unit's calibration replaces them in the scenario YAML.
-
-Frames: the camera frame C follows Drake's convention (+z optical axis, +x
-right, +y down). On the crane C is the tool centre point frame `tcp`.
+Frames: the camera frame C follows Drake's convention (+z optical axis, +x right, +y down). On
+the crane C is the tool centre point frame `tcp`.
 """
 
 from hdlr.scenario.vision import CameraConfig

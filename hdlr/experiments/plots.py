@@ -15,6 +15,22 @@ from hdlr.experiments.metrics import error_series
 from hdlr.models.objects import PegGeometry, SlabGeometry
 
 
+def _save_time_plot(fig, ax, path: Path, ylabel: str, title: str) -> str:
+    """Labels, legend (when something is plotted), grid; saves and closes; returns the file name."""
+    import matplotlib.pyplot as plt
+
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path.name
+
+
 def plot_case(logs: RunLogs, summary: dict, out: Path) -> list[str]:
     """Figs. exp_roterror, exp_poserror, gma and the camera-view montage; returns file names."""
     import matplotlib
@@ -39,15 +55,8 @@ def plot_case(logs: RunLogs, summary: dict, out: Path) -> list[str]:
         for i, name in enumerate("XYZ"):
             ax.plot(times[sel], euler[sel, i], label=f"{name}-angle")
         mark(ax, "orientation")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("absolute error (deg)")
-    ax.set_title(f"Orientation alignment (Fig. exp_roterror) {label}")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "exp_roterror.png", dpi=110)
-    plt.close(fig)
-    files.append("exp_roterror.png")
+    files.append(_save_time_plot(fig, ax, out / "exp_roterror.png", "absolute error (deg)",
+                                 f"Orientation alignment (Fig. exp_roterror) {label}"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
     if "position" in phases:
@@ -56,15 +65,8 @@ def plot_case(logs: RunLogs, summary: dict, out: Path) -> list[str]:
             ax.plot(times[sel], 1e3 * np.abs(p_C[sel, i]), label=name)
         mark(ax, "position")
         ax.set_ylim(0, 30)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("absolute error (mm)")
-    ax.set_title(f"Position alignment (Fig. exp_poserror) {label}")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "exp_poserror.png", dpi=110)
-    plt.close(fig)
-    files.append("exp_poserror.png")
+    files.append(_save_time_plot(fig, ax, out / "exp_poserror.png", "absolute error (mm)",
+                                 f"Position alignment (Fig. exp_poserror) {label}"))
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     axes[0].plot(raw_times, 1e3 * raw_p[:, 2], "k-", lw=0.8, label="raw")

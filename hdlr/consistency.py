@@ -46,6 +46,11 @@ class ConsistencyConfig:
     # mistaken for the slab after a move does not (measured under realistic sensing: a box 2.4 m
     # away won every look after the first orientation command, and the crane followed it).
     max_target_shift: float = 0.15
+    # The first slab position the check remembers must be confirmed: this many consecutive slab
+    # estimates (each passing the other checks) within max_target_shift of each other; until then
+    # each is rejected ("awaiting confirmation"). One outlying first look then cannot lock out every
+    # later, correct one (measured: 4 of 20 seed-100 campaign cases under realistic sensing).
+    target_confirmations: int = 2
 
 
 def check_slab(X_CO2: RigidTransform, R_BC: RotationMatrix, config: ConsistencyConfig) -> str:
@@ -95,8 +100,23 @@ def check_jump(X_new: RigidTransform, X_previous: RigidTransform | None,
     return ""
 
 
-# The key of `previous` (check_estimates) under which the last accepted slab pose in the base is kept.
+# The key of `previous` (check_estimates) under which the last accepted slab pose in the base is kept,
+# and the one under which the unconfirmed slab positions before it are (a tuple of X_BO2).
 TARGET_IN_BASE = "slab_in_base"
+TARGET_CANDIDATES = "slab_candidates"
+
+
+def confirm_target(X_BO2: RigidTransform, candidates: tuple, config: ConsistencyConfig) -> tuple[str, tuple]:
+    """Before any slab position is remembered: ('' when this one completes a run of
+    `target_confirmations` agreeing positions, else why not yet; the run so far)."""
+    if candidates and np.linalg.norm(X_BO2.translation() - candidates[-1].translation()) <= config.max_target_shift:
+        candidates = candidates + (X_BO2,)
+    else:
+        candidates = (X_BO2,)
+    needed = max(1, int(config.target_confirmations))
+    if len(candidates) >= needed:
+        return "", ()
+    return f"awaiting confirmation ({len(candidates)} of {needed} looks agree)", candidates
 
 
 def check_target_shift(X_BO2: RigidTransform, last, config: ConsistencyConfig) -> str:
@@ -134,7 +154,7 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
                     if e.valid else e for e in estimates.estimates)
         rejected = sum(e.valid for e in estimates.estimates)
         return dataclasses.replace(estimates, source=source, estimates=out), dict(previous), rejected
-    reasons = {}
+    reasons, candidates = {}, None
     for estimate in estimates.estimates:
         if not estimate.valid:
             continue
@@ -151,6 +171,8 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
         last = previous.get(estimate.obj_id)
         if not why and estimate.obj_id == slab_id:
             why, label = check_target_shift(X_BT @ X, previous.get(TARGET_IN_BASE), config), "target"
+            if not why and previous.get(TARGET_IN_BASE) is None and config.max_target_shift > 0:
+                why, candidates = confirm_target(X_BT @ X, previous.get(TARGET_CANDIDATES, ()), config)
         if not why and last is not None and estimates.stamp - last[1] <= config.jump_max_age_s:
             # Only against a recent look: an outlier that slipped through (or a move made
             # while the object was not seen) must not lock every later estimate out.
@@ -163,6 +185,8 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
         if why:
             reasons[slab_id] = f"pair: {why}"
     out, previous = [], dict(previous)
+    if candidates is not None:
+        previous[TARGET_CANDIDATES] = candidates
     for estimate in estimates.estimates:
         if estimate.obj_id in reasons:
             estimate = dataclasses.replace(estimate, reason=f"rejected: {reasons[estimate.obj_id]}")

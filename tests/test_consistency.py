@@ -63,16 +63,38 @@ def test_check_estimates_accepts_remembers_and_labels():
     # The pair check names the slab; the peg stays accepted.
     far = RigidTransform([0.0, 0.1, 2.99])
     far_peg = RigidTransform([0.0, 0.15, 0.45 - 0.02])
-    config = ConsistencyConfig(object_distance_range=[0.0, 1.0])
+    config = ConsistencyConfig(object_distance_range=[0.0, 1.0], max_target_shift=0.0)
     checked, _, rejected = consistency.check_estimates(
         _set(0.3, far_peg, far), {}, X_BT, X_CO1_NOMINAL, 1, 2, config)
     assert rejected == 1 and checked.get(1).valid
     assert checked.get(2).reason.startswith("rejected: pair: objects")
 
 
+def test_the_first_slab_position_needs_agreeing_looks_before_it_is_remembered():
+    config = ConsistencyConfig()
+    near = RigidTransform([0.01, 0.1, 1.0])
+    # an outlier first look, then the slab twice: the outlier is never remembered
+    outlier = RigidTransform([-0.7, 0.2, 2.4])
+    checked, previous, rejected = _check(_set(0.3, X_CO1_NOMINAL, outlier), config=config)
+    assert rejected == 1 and checked.get(1).valid
+    assert checked.get(2).reason == "rejected: target: awaiting confirmation (1 of 2 looks agree)"
+    assert consistency.TARGET_IN_BASE not in previous and 2 not in previous
+    checked, previous, rejected = _check(_set(0.6, X_CO1_NOMINAL, SLAB), previous, config=config)
+    assert rejected == 1 and checked.get(2).reason.endswith("(1 of 2 looks agree)")
+    checked, previous, rejected = _check(_set(0.9, X_CO1_NOMINAL, near), previous, config=config)
+    assert rejected == 0 and checked.get(2).valid
+    assert previous[consistency.TARGET_IN_BASE][0].IsNearlyEqualTo(X_BT @ near, 1e-12)
+    assert previous[consistency.TARGET_CANDIDATES] == ()
+    # one look is enough with target_confirmations 1
+    checked, _, rejected = _check(_set(0.3, X_CO1_NOMINAL, SLAB),
+                                  config=ConsistencyConfig(target_confirmations=1))
+    assert rejected == 0 and checked.get(2).valid
+
+
 def test_the_slab_may_not_move_in_the_base_however_old_the_last_look():
     config = ConsistencyConfig()
-    _, previous, _ = _check(_set(0.3, X_CO1_NOMINAL, SLAB), config=config)
+    _, previous, _ = _check(_set(0.0, X_CO1_NOMINAL, SLAB), config=config)
+    _, previous, _ = _check(_set(0.3, X_CO1_NOMINAL, SLAB), previous, config=config)
     assert previous[consistency.TARGET_IN_BASE][0].IsNearlyEqualTo(X_BT @ SLAB, 1e-12)
     # a box 2 m further away, long after: rejected, the remembered slab kept
     box = RigidTransform([-0.7, 0.2, 2.4])

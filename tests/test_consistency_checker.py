@@ -26,6 +26,9 @@ def _checked(*sets, X_BT_measured=X_BT, config=None):
 
 def test_plausible_estimates_pass():
     out, rejected = _checked((X_CO1_NOMINAL, SLAB), (X_CO1_NOMINAL, SLAB))
+    # the first slab look waits for the second to confirm it (the target check's anchor)
+    assert out.get(1).valid and out.get(2).valid and rejected == 1
+    out, rejected = _checked((X_CO1_NOMINAL, SLAB), config=ConsistencyConfig(target_confirmations=1))
     assert out.get(1).valid and out.get(2).valid and rejected == 0
     assert out.source == "oracle+checked"
 
@@ -61,7 +64,8 @@ def test_non_finite_kinematics_rejects_everything():
 
 
 def test_each_published_set_is_checked_once_when_its_update_comes():
-    dut = ConsistencyChecker(ConsistencyConfig(), X_CO1_NOMINAL, 1, 2, period_s=0.1, offset_s=0.01)
+    dut = ConsistencyChecker(ConsistencyConfig(target_confirmations=1), X_CO1_NOMINAL, 1, 2, period_s=0.1,
+                             offset_s=0.01)
     context = dut.CreateDefaultContext()
     dut.X_BT_measured_input.FixValue(context, X_BT)
     bad = RigidTransform([0.1, 0.15, 0.45])  # off the mount: rejected

@@ -100,3 +100,30 @@ def test_missing_or_corrupt_weights_name_the_file_and_the_command(tmp_path):
     (tmp_path / "pose_slab.pt").write_bytes(b"not a torch file")
     with pytest.raises(WeightsError, match=r"pose_slab\.pt is corrupt.*hdlr train pose --object slab"):
         PoseEstimatorPipeline.load(tmp_path)
+
+
+def test_the_loop_settings_keep_the_floors_and_drop_unconfirmed_poses(fresh_set, monkeypatch):
+    """The closed loop's estimator (alias resolution, only edge-confirmed poses) on fresh renders;
+    with the edge refinement failing everywhere it publishes no pose at all."""
+    from hdlr.perception import estimator as estimator_module
+    from hdlr.scenario import load_scenario
+
+    config = load_scenario().perception.network
+    config.depth_refine, config.threads = False, 1
+    assert config.resolve_aliases and config.require_verified
+    loop = PoseEstimatorPipeline.load_default(config=config)
+    for name, m in evaluate_pipeline(loop, fresh_set).metrics.items():
+        assert m["detection_ap50"] >= 0.8 and m["mssd_recall"] >= 0.6, (name, m)
+        assert m["abs_tx_mm"]["median"] <= 2 and m["abs_ty_mm"]["median"] <= 2, (name, m)
+    from hdlr.perception.edge_refinement import EdgeRefinementResult
+
+    failing = lambda R, t, *args, **kwargs: EdgeRefinementResult(  # noqa: E731
+        np.asarray(R), np.asarray(t), False, reason="test: no edges")
+    monkeypatch.setattr(estimator_module, "refine_pose_with_edges", failing)
+    from hdlr.perception.bop import iter_samples
+
+    sample = next(iter_samples(fresh_set, load_masks=False))
+    estimates = loop.estimate(sample.rgb, None, sample.K)
+    assert any(e.detection_box is not None for e in estimates.values())
+    for e in estimates.values():
+        assert e.X_CO is None and (e.reason.startswith("not verified") or e.reason.startswith("no detection"))

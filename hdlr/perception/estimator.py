@@ -19,23 +19,16 @@ import cv2
 import numpy as np
 
 from hdlr.kinematics import direction_angle
-from hdlr.perception.depth_refinement import DepthRefinementConfig, Primitive, model_tree, refine_pose_with_depth
+from hdlr.perception.depth_refinement import DepthRefinementConfig, model_tree, refine_pose_with_depth
 from hdlr.perception.edge_models import object_edges
 from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, refine_pose_with_edges
+from hdlr.perception.look_geometry import depth_primitives, full_resolution_mask, image_problem, orthonormal
+from hdlr.perception.pattern_aliases import grid_pitches_mm, resolve_aliases
 from hdlr.perception.pose_solver import PnpConfig, SquareCrop, correspondences_from_codes, solve_pnp
 from hdlr.perception.weights import WEIGHTS_DIR, build_network, load_weights
 
 OBJECT_NAMES = {1: "peg", 2: "slab"}
 SOURCE_NETWORK = "zebrapose-cpu"
-
-
-def depth_primitives() -> dict:
-    """The surfaces depth refinement fits: the peg's shaft (O1 z axis) and the slab's front face (O2 z = 0)."""
-    from hdlr.models.objects import PegGeometry, SlabGeometry
-
-    peg, slab = PegGeometry(), SlabGeometry()
-    return {1: Primitive("cylinder", (0.0, 0.0, 1.0), peg.diameter / 2 * 1000.0, end_beyond_mm=peg.chamfer * 1000.0),
-            2: Primitive("plane", (0.0, 0.0, 1.0), 0.0, outline_mm=(slab.width * 1000.0, slab.height * 1000.0))}
 
 
 @dataclass
@@ -72,6 +65,15 @@ class EstimatorConfig:
     # data/test720 it takes the RGB-only medians under the issue's floors and does not hurt the depth
     # mode (docs/perception.md); it costs about 10-15 ms per object.
     rgb_refine: bool = True
+    # The slab's hole grid makes poses one pitch sideways look alike where the peg hides the plate's
+    # middle; the edge refinement also starts from the pose shifted by each pitch and keeps the
+    # better confirmed one (hdlr/perception/pattern_aliases.py). Off: the pose as refined.
+    resolve_aliases: bool = False
+    # With the edge refinement on, a pose it could not refine (too few contour samples matched:
+    # the pose is far from what the image shows) is no estimate ("not verified: ..."). Off, such a
+    # pose is kept with the PnP inlier ratio as its verification. On 30 first looks of development
+    # cases under realistic sensing (campaign seed 3), 3 of 4 unrefined slab poses were 9-30 deg off.
+    require_verified: bool = False
     edges: EdgeRefinementConfig = field(default_factory=EdgeRefinementConfig)
     # Refine the RGB pose with the depth image (when one is given).
     depth_refine: bool = False
@@ -201,7 +203,7 @@ class PoseEstimatorPipeline:
         torch.set_num_threads(max(1, self.config.threads))
         ids = list(OBJECT_NAMES)
         none = lambda reason: {i: PoseEstimate(i, None, 0.0, reason=reason) for i in ids}  # noqa: E731
-        reason = _image_problem(color_rgb, K)
+        reason = image_problem(color_rgb, K)
         if reason:
             return none(reason)
         rgb = np.ascontiguousarray(color_rgb[..., :3])
@@ -267,6 +269,22 @@ class PoseEstimatorPipeline:
             return dt <= self.config.target_prior_gate_mm and angle <= self.config.target_prior_gate_deg
         return dt <= self.config.prior_gate_mm and angle <= self.config.prior_gate_deg
 
+    def _resolve_aliases(self, obj_id, edge, rgb, K, others, prior):
+        """(edge result, whether it moved to an alias) of the refined pose against its pattern
+        aliases (the slab's hole grid), inside the prior's gate when there is a prior."""
+        if not self.config.resolve_aliases or OBJECT_NAMES.get(obj_id) != "slab":
+            return edge, False
+        from hdlr.models.objects import SlabGeometry
+
+        def refine(R0, t0):
+            result = refine_pose_with_edges(R0, t0, rgb, K, self._edges(obj_id), self.config.edges, None, others)
+            if result.applied and prior is not None and not self._within_gate(result, prior, obj_id):
+                return dataclasses.replace(result, applied=False)
+            return result
+
+        best, shift = resolve_aliases(edge, refine, grid_pitches_mm(SlabGeometry().hole_centres_xy))
+        return (best, True) if any(shift) else (edge, False)
+
     def _verified(self, estimate) -> bool:
         """The pose is confirmed by the image: its contour is on the image's edges (or, without edge
         refinement, PnP found it)."""
@@ -299,7 +317,7 @@ class PoseEstimatorPipeline:
         uv = (uv_w + 0.5) / s - 0.5
         if depth_mm is not None:
             # Depth refinement wants the mask at the depth image's full resolution, not the 64 x 64 grid.
-            uv = _full_resolution_mask(mask_prob, crop, s, depth_mm.shape, self.config.pnp.mask_threshold)
+            uv = full_resolution_mask(mask_prob, crop, s, depth_mm.shape, self.config.pnp.mask_threshold)
         source, refined, edge_refined, support, from_prior = SOURCE_NETWORK, False, False, 0.0, False
         R, t = pnp.R_CM, pnp.t_CM_mm
         if refine_edges:
@@ -327,8 +345,13 @@ class PoseEstimatorPipeline:
                                     **base)
             if best is not None:
                 from_prior, edge = best
+                edge, shifted = self._resolve_aliases(obj_id, edge, rgb, K, others, prior)
+                source += "+alias" if shifted else ""
                 R, t, edge_refined, support = edge.R_CM, edge.t_CM_mm, True, edge.support_after
                 source += ("+prior" if from_prior else "") + "+edges"
+        if refine_edges and not edge_refined and self.config.require_verified:
+            return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,
+                                reason="not verified: the edge refinement could not confirm the pose", **base)
         if depth_mm is not None:
             method = self.config.depth.method_for(obj_id)
             points, normals, tree = self._icp_target(obj_id) if method == "icp" else (None, None, None)
@@ -339,55 +362,9 @@ class PoseEstimatorPipeline:
             source += "+depth" if refined else ""
         from pydrake.math import RigidTransform, RotationMatrix
 
-        R = _orthonormal(R)
+        R = orthonormal(R)
         X_CO = RigidTransform(RotationMatrix(R), t / 1000.0)
         verification = support if edge_refined else pnp.inlier_ratio
         return PoseEstimate(obj_id, X_CO, float(det.score * verification), pnp.inliers, pnp.inlier_ratio,
                             source=source, depth_refined=refined, edge_refined=edge_refined,
                             edge_support=support, from_prior=from_prior, mask_uv=uv, **base)
-
-
-def _full_resolution_mask(mask_prob, crop_w: SquareCrop, s: float, shape, threshold: float):
-    """Image pixels (u, v) whose upsampled mask probability passes the threshold, (M, 2)."""
-    n = mask_prob.shape[-1]
-    # The crop in original pixels (x_working = s * (x + 0.5) - 0.5).
-    crop = SquareCrop((crop_w.x0 + 0.5) / s - 0.5, (crop_w.y0 + 0.5) / s - 0.5, crop_w.side / s)
-    h, w = shape
-    x0, y0 = max(0, int(np.floor(crop.x0))), max(0, int(np.floor(crop.y0)))
-    x1, y1 = min(w, int(np.ceil(crop.x0 + crop.side))), min(h, int(np.ceil(crop.y0 + crop.side)))
-    if x1 <= x0 or y1 <= y0:
-        return np.zeros((0, 2))
-    M = crop.affine(n)
-    M[:, 2] += M[:, :2] @ [x0, y0]  # window pixel (0, 0) is image pixel (x0, y0)
-    prob = cv2.warpAffine(mask_prob.astype(np.float32), M, (x1 - x0, y1 - y0),
-                          flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-    v, u = np.nonzero(prob > threshold)
-    return np.stack([u + x0, v + y0], axis=1).astype(np.float64)
-
-
-def _orthonormal(R):
-    u, _, vt = np.linalg.svd(np.asarray(R, dtype=np.float64))
-    R = u @ vt
-    if np.linalg.det(R) < 0:
-        u[:, -1] *= -1
-        R = u @ vt
-    return R
-
-
-def _image_problem(color, K) -> str:
-    """Why an image cannot be used ('' if it can)."""
-    if color is None:
-        return "no image"
-    color = np.asarray(color)
-    if color.ndim != 3 or color.shape[2] not in (3, 4) or color.shape[0] < 16 or color.shape[1] < 16:
-        return f"not an RGB image (shape {color.shape})"
-    if K is None or np.asarray(K).shape != (3, 3) or not np.all(np.isfinite(K)) or np.asarray(K)[0, 0] <= 0:
-        return "no valid camera matrix K"
-    if color.dtype != np.uint8:
-        if not np.all(np.isfinite(color)):
-            return "image contains NaN or infinite values"
-        return f"image must be uint8 (got {color.dtype})"
-    rgb = color[::4, ::4, :3]  # a subsample is enough to tell an empty image, and 16x cheaper
-    if int(rgb.max()) - int(rgb.min()) < 8 or float(rgb.std()) < 2.0:
-        return "image is empty (black or uniform)"
-    return ""

@@ -110,7 +110,8 @@ def test_the_loop_settings_keep_the_floors_and_drop_unconfirmed_poses(fresh_set,
 
     config = load_scenario().perception.network
     config.depth_refine, config.threads = False, 1
-    assert config.resolve_aliases and config.require_verified
+    assert config.resolve_aliases and config.require_verified == ["slab"]
+    config.require_verified = ["peg", "slab"]
     loop = PoseEstimatorPipeline.load_default(config=config)
     for name, m in evaluate_pipeline(loop, fresh_set).metrics.items():
         assert m["detection_ap50"] >= 0.8 and m["mssd_recall"] >= 0.6, (name, m)

@@ -69,11 +69,14 @@ class EstimatorConfig:
     # middle; the edge refinement also starts from the pose shifted by each pitch and keeps the
     # better confirmed one (hdlr/perception/pattern_aliases.py). Off: the pose as refined.
     resolve_aliases: bool = False
-    # With the edge refinement on, a pose it could not refine (too few contour samples matched:
-    # the pose is far from what the image shows) is no estimate ("not verified: ..."). Off, such a
-    # pose is kept with the PnP inlier ratio as its verification. On 30 first looks of development
-    # cases under realistic sensing (campaign seed 3), 3 of 4 unrefined slab poses were 9-30 deg off.
-    require_verified: bool = False
+    # With the edge refinement on, a pose of these objects ("peg", "slab") that it could not refine
+    # (too few contour samples matched: the pose is far from what the image shows) is no estimate
+    # ("not verified: ..."); others keep such a pose with the PnP inlier ratio as its verification.
+    # On 30 first looks of development cases under realistic sensing (campaign seed 3), 3 of 4
+    # unrefined slab poses were 9-30 deg off. The loop lists only the slab: the peg's estimates
+    # must also lie near its nominal mount (the consistency checks), and a peg at the image border
+    # often cannot be refined (measured: a development case lost the peg for 6 s).
+    require_verified: list[str] = field(default_factory=list)
     edges: EdgeRefinementConfig = field(default_factory=EdgeRefinementConfig)
     # Refine the RGB pose with the depth image (when one is given).
     depth_refine: bool = False
@@ -349,7 +352,7 @@ class PoseEstimatorPipeline:
                 source += "+alias" if shifted else ""
                 R, t, edge_refined, support = edge.R_CM, edge.t_CM_mm, True, edge.support_after
                 source += ("+prior" if from_prior else "") + "+edges"
-        if refine_edges and not edge_refined and self.config.require_verified:
+        if refine_edges and not edge_refined and OBJECT_NAMES.get(obj_id) in self.config.require_verified:
             return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,
                                 reason="not verified: the edge refinement could not confirm the pose", **base)
         if depth_mm is not None:

@@ -60,10 +60,10 @@ class PerceptionConfig:
     # Settings of the network estimator's look (hdlr/perception/estimator.py): thresholds, crop,
     # edge refinement and, on by default in the loop, refinement with the depth image.
     # In the loop, also: the slab's hole-grid aliases are resolved on the edges and a pose the edge
-    # refinement cannot confirm is no estimate (measured on development looks under realistic
+    # refinement cannot confirm is no slab estimate (measured on development looks under realistic
     # sensing: docs/sensing.md, "What realistic sensing broke").
     network: EstimatorConfig = dataclasses.field(
-        default_factory=lambda: EstimatorConfig(depth_refine=True, resolve_aliases=True, require_verified=True))
+        default_factory=lambda: EstimatorConfig(depth_refine=True, resolve_aliases=True, require_verified=["slab"]))
     # Estimates scored below this are published as "no estimate". The networks' score is the
     # detection confidence times the pose's verification (the fraction of the model contour found
     # on image edges, or the PnP inlier ratio when the edge refinement did not apply): the peg, a

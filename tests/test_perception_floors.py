@@ -128,3 +128,34 @@ def test_the_loop_settings_keep_the_floors_and_drop_unconfirmed_poses(fresh_set,
     assert any(e.detection_box is not None for e in estimates.values())
     for e in estimates.values():
         assert e.X_CO is None and (e.reason.startswith("not verified") or e.reason.startswith("no detection"))
+
+
+def test_a_missed_object_with_a_prior_is_estimated_from_the_prior_only_when_the_edges_confirm_it(
+        fresh_set, monkeypatch):
+    from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+
+    from hdlr.perception import detector as detector_module
+    from hdlr.perception.bop import iter_samples
+    from hdlr.scenario import load_scenario
+
+    sample = next(s for s in iter_samples(fresh_set, load_masks=False) if 1 in s.obj_ids)
+    k = sample.obj_ids.index(1)
+    X_true = RigidTransform(RotationMatrix(sample.R_m2c[k]), sample.t_m2c_mm[k] / 1000.0)
+    decode = detector_module.decode_detections
+    monkeypatch.setattr(detector_module, "decode_detections",  # the detector misses the peg
+                        lambda *a, **kw: [d for d in decode(*a, **kw) if d.obj_id != 1])
+    config = load_scenario().perception.network
+    config.depth_refine, config.threads = False, 1
+    assert config.prior_only
+    loop = PoseEstimatorPipeline.load_default(config=config)
+    off = X_true @ RigidTransform(RollPitchYaw(np.radians([1.0, -1.0, 0.0])), [0.004, -0.003, 0.005])
+    peg = loop.estimate(sample.rgb, None, sample.K, {1: off})[1]
+    assert peg.ok and "prior-only" in peg.source and peg.from_prior, peg
+    assert peg.edge_support >= config.min_verification
+    assert np.linalg.norm(peg.X_CO.translation() - X_true.translation()) < 0.006
+    assert peg.score <= config.prior_only_score
+    # a prior far from the image's peg is not confirmed: no pose
+    far = X_true @ RigidTransform([0.15, 0.1, 0.0])
+    assert loop.estimate(sample.rgb, None, sample.K, {1: far})[1].X_CO is None
+    config.prior_only = False
+    assert loop.estimate(sample.rgb, None, sample.K, {1: off})[1].X_CO is None

@@ -128,3 +128,34 @@ def test_a_still_target_gets_its_filtered_pose_carried_by_the_kinematics_as_a_pr
     simulator.AdvanceTo(0.31)
     prior = estimator.priors[-1][2]
     assert prior.IsNearlyEqualTo(X_BT_now.inverse() @ X_BT_then @ X_CO, 1e-12)
+
+
+def test_an_object_riding_with_the_camera_gets_its_filtered_pose_as_it_is():
+    from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
+
+    from hdlr.systems.messages import EstimateSet, ObjectEstimate
+    from hdlr.systems.pose_estimator import PoseEstimator
+
+    class Recording:
+        label, needs_truth, supports_priors = "recording", False, True
+
+        def __init__(self):
+            self.priors = []
+
+        def estimate(self, rgb, depth, priors=None):
+            self.priors.append(priors)
+            return {1: (None, 0.0, "not detected")}
+
+    estimator = Recording()
+    system = PoseEstimator(estimator, [1], 0.3, 0.0, held_ids=(1,))
+    context = system.CreateDefaultContext()
+    system.color_image_input.FixValue(context, ImageRgba8U(4, 4))
+    system.depth_image_input.FixValue(context, ImageDepth32F(4, 4))
+    system.X_BT_measured_input.FixValue(context, RigidTransform([4.5, 0.0, 1.5]))
+    X_CO1 = RigidTransform([0.0, 0.15, 0.45])
+    filtered = EstimateSet(0.0, 0.0, "gma", (ObjectEstimate(1, X_CO1, 1.0, "", 0.0),))
+    system.filtered_estimates_input.FixValue(context, filtered)
+    simulator = Simulator(system, context)
+    system.X_BT_measured_input.FixValue(context, RigidTransform([4.5, 0.3, 1.5]))  # the crane moved
+    simulator.AdvanceTo(0.01)
+    assert estimator.priors[-1][1].IsExactlyEqualTo(X_CO1)  # not carried: it moves with the camera

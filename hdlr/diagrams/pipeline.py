@@ -61,11 +61,15 @@ def make_estimator(scenario: Scenario, vision: VisionStation):
         raise ValueError(f"perception.estimator must be auto, network or oracle, got {choice!r}")
     if choice in ("auto", "network"):
         if NetworkEstimator.available():
-            priors = {}
+            priors, config = {}, copy.deepcopy(perception.network)
             if perception.peg_prior:
                 priors[PEG_OBJ_ID] = vision.X_FC.inverse() @ nominal_peg_mount(scenario.scene.objects)
+                # The nominal prior is as far off as the camera mount allows (peg_check_for_mount).
+                widened, plain = peg_check_for_mount(scenario, priors[PEG_OBJ_ID]), scenario.consistency
+                config.prior_gate_mm += 1000.0 * (widened.peg_mount_tolerance - plain.peg_mount_tolerance)
+                config.prior_gate_deg += widened.peg_mount_tolerance_deg - plain.peg_mount_tolerance_deg
             try:
-                return NetworkEstimator.load_default(K, copy.deepcopy(perception.network), priors)
+                return NetworkEstimator.load_default(K, config, priors)
             except Exception as error:  # missing/corrupt weights (WeightsError), no torch, …
                 if choice == "network":
                     raise ValueError(f"network estimator unavailable: {error}") from None
@@ -121,6 +125,18 @@ def default_calibrator(scenario: Scenario):
     raise ValueError(f"perception.odometry must be visual or oracle, got {choice!r}")
 
 
+def peg_check_for_mount(scenario: Scenario, X_CO1_nominal: RigidTransform):
+    """The consistency settings with the peg-mount check widened by the camera mount's tolerance
+    (`sensing.camera_mount`, a spec, not the seeded error): seen from a camera mounted up to a° and
+    d m off, the peg at distance r sits up to d + r·a further from its nominal pose, a° turned."""
+    mount = scenario.sensing.camera_mount
+    r = float(np.linalg.norm(X_CO1_nominal.translation()))
+    config = copy.deepcopy(scenario.consistency)
+    config.peg_mount_tolerance += mount.max_translation_m + r * np.radians(mount.max_angle_deg)
+    config.peg_mount_tolerance_deg += mount.max_angle_deg
+    return config
+
+
 def add_pipeline(builder: DiagramBuilder, scenario: Scenario, meshcat=None, estimator=None,
                  add_calibrator=None) -> Pipeline:
     """Adds the vision station and every stage of the pipeline to `builder`."""
@@ -137,7 +153,8 @@ def add_pipeline(builder: DiagramBuilder, scenario: Scenario, meshcat=None, esti
     pose_estimator = builder.AddNamedSystem("pose_estimator", PoseEstimator(
         estimator, ids, perception.period_s, perception.latency_s, perception.min_score,
         latency_sampler=look_latency_sampler(scenario, timing), clock_offset_s=timing.case.clock_offset_s,
-        predicted_ids=(SLAB_OBJ_ID,) if perception.target_prior else ()))
+        predicted_ids=(SLAB_OBJ_ID,) if perception.target_prior else (),
+        held_ids=(PEG_OBJ_ID,) if perception.peg_prior and perception.network.prior_only else ()))
     builder.Connect(vision.pose_stream.color_output, pose_estimator.color_image_input)
     builder.Connect(vision.pose_stream.depth_output, pose_estimator.depth_image_input)
     if pose_estimator.body_poses_input is not None:
@@ -149,7 +166,7 @@ def add_pipeline(builder: DiagramBuilder, scenario: Scenario, meshcat=None, esti
     step = scenario.crane.time_step
     X_CO1_nominal = vision.X_FC.inverse() @ nominal_peg_mount(scenario.scene.objects)
     checker = builder.AddNamedSystem("consistency_checker", ConsistencyChecker(
-        scenario.consistency, X_CO1_nominal, PEG_OBJ_ID, SLAB_OBJ_ID, perception.period_s,
+        peg_check_for_mount(scenario, X_CO1_nominal), X_CO1_nominal, PEG_OBJ_ID, SLAB_OBJ_ID, perception.period_s,
         published + step))
     builder.Connect(pose_estimator.estimates_output, checker.estimates_input)
     builder.Connect(control.forward_kinematics.X_BT_output, checker.X_BT_measured_input)

@@ -77,6 +77,13 @@ class EstimatorConfig:
     # must also lie near its nominal mount (the consistency checks), and a peg at the image border
     # often cannot be refined (measured: a development case lost the peg for 6 s).
     require_verified: list[str] = field(default_factory=list)
+    # An object with a prior pose that the detector misses (or scores under the threshold) is
+    # estimated from the prior alone when the edge refinement confirms it: edge support at least
+    # `min_verification`, inside the prior's gate. Its score is the support times this (the weakest
+    # detection accepted: a prior-only pose never outranks a detected one). Off: no detection, no
+    # pose. In the loop the peg's prior is its last filtered pose (it rides with the camera).
+    prior_only: bool = False
+    prior_only_score: float = 0.05
     edges: EdgeRefinementConfig = field(default_factory=EdgeRefinementConfig)
     # Refine the RGB pose with the depth image (when one is given).
     depth_refine: bool = False
@@ -262,7 +269,27 @@ class PoseEstimatorPipeline:
                 if estimate.ok and (not best.ok or estimate.score > best.score):
                     best = estimate
             results[obj_id] = best
+        for obj_id in ids:
+            prior = (priors or {}).get(obj_id)
+            if obj_id not in maps and prior is not None and self.config.prior_only and self.config.rgb_refine:
+                others = [MaskSampler.from_crop(m[1], m[0], s) for m in maps.values()]
+                results[obj_id] = self._estimate_from_prior(obj_id, prior, rgb, K, others, results[obj_id])
         return {i: results[i] for i in ids}
+
+    def _estimate_from_prior(self, obj_id, prior, rgb, K, others, missed):
+        """The pose refined on the edges from the prior alone, if the image confirms it; else `missed`."""
+        from pydrake.math import RigidTransform, RotationMatrix
+
+        edge = refine_pose_with_edges(prior.rotation().matrix(), 1000.0 * prior.translation(), rgb, K,
+                                      self._edges(obj_id), self.config.edges, None, others)
+        if not (edge.applied and edge.support_after >= self.config.min_verification
+                and self._within_gate(edge, prior, obj_id)):
+            return missed
+        X_CO = RigidTransform(RotationMatrix(orthonormal(edge.R_CM)), np.asarray(edge.t_CM_mm) / 1000.0)
+        return PoseEstimate(obj_id, X_CO, float(self.config.prior_only_score * edge.support_after),
+                            source=SOURCE_NETWORK + "+prior-only+edges", detection_box=missed.detection_box,
+                            detection_score=missed.detection_score, edge_refined=True,
+                            edge_support=edge.support_after, from_prior=True)
 
     def _within_gate(self, edge, prior, obj_id) -> bool:
         """The refined pose lies within the prior's gate (translation, angle between z axes)."""

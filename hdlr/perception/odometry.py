@@ -47,6 +47,16 @@ class VisualOdometryConfig:
     # stop converging.
     keyframe_translation: float = 0.012
     keyframe_rotation_deg: float = 1.2
+    # Backend "icp" (hdlr/perception/icp_odometry.py): the clouds take every icp_stride_px-th pixel,
+    # normals from icp_normal_neighbours neighbours; correspondence distances coarse to fine [m],
+    # iterations per distance, Tukey width [m], and the fewest source points with a correspondence
+    # (fraction) for a step to count.
+    icp_stride_px: int = 4
+    icp_normal_neighbours: int = 20
+    icp_max_distance_m: list[float] = dataclasses.field(default_factory=lambda: [0.04, 0.015])
+    icp_iterations: int = 30
+    icp_tukey_m: float = 0.01
+    icp_min_fitness: float = 0.3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,24 +207,41 @@ def _odometry_open3d(src: RgbdFrame, dst: RgbdFrame, K: np.ndarray,
     return bool(ok), np.asarray(T, dtype=float)
 
 
-BACKENDS = {"opencv": _odometry_opencv, "open3d": _odometry_open3d}
+def _odometry_icp(src: RgbdFrame, dst: RgbdFrame, K: np.ndarray, config: VisualOdometryConfig,
+                  init: np.ndarray | None = None) -> tuple[bool, np.ndarray]:
+    from hdlr.perception.icp_odometry import icp_odometry
+
+    return icp_odometry(src, dst, K, config, init)
+
+
+BACKENDS = {"opencv": _odometry_opencv, "open3d": _odometry_open3d, "icp": _odometry_icp}
+# Backends that start from a predicted pose (the last tracked one) rather than the identity.
+GUIDED_BACKENDS = ("icp",)
 
 
 def rgbd_odometry(reference: RgbdFrame, current: RgbdFrame, K: np.ndarray,
-                  config: VisualOdometryConfig) -> tuple[RigidTransform | None, str]:
-    """X_RC, the pose of the current camera in the reference camera, or (None, reason)."""
+                  config: VisualOdometryConfig, X_RC_guess: RigidTransform | None = None
+                  ) -> tuple[RigidTransform | None, str]:
+    """X_RC, the pose of the current camera in the reference camera, or (None, reason).
+    `X_RC_guess` starts the backends that take a guess (GUIDED_BACKENDS)."""
     if config.backend not in BACKENDS:
         raise ValueError(f"unknown odometry backend {config.backend!r}; "
                          f"choose from {sorted(BACKENDS)}")
-    # Both backends return the transform taking current-frame points into the reference frame
+    # Every backend returns the transform taking current-frame points into the reference frame
     # when the current frame is passed as the source: that is X_RC.
-    ok, T = BACKENDS[config.backend](current, reference, K, config)
+    if config.backend in GUIDED_BACKENDS:
+        guess = None if X_RC_guess is None else X_RC_guess.GetAsMatrix4()
+        ok, T = BACKENDS[config.backend](current, reference, K, config, guess)
+    else:
+        ok, T = BACKENDS[config.backend](current, reference, K, config)
     if not ok or not np.all(np.isfinite(T)):
         return None, f"{config.backend} odometry did not converge"
     U, _, Vt = np.linalg.svd(T[:3, :3])
     X_RC = RigidTransform(RotationMatrix(U @ Vt), T[:3, 3])
-    angle = np.degrees(np.linalg.norm(X_RC.rotation().ToAngleAxis().angle()))
-    if (np.linalg.norm(T[:3, 3]) > config.max_translation_per_frame
+    # The step since the last frame: from the guess for a guided backend (its keyframe may be far).
+    step = X_RC_guess.inverse() @ X_RC if config.backend in GUIDED_BACKENDS and X_RC_guess is not None else X_RC
+    angle = np.degrees(np.linalg.norm(step.rotation().ToAngleAxis().angle()))
+    if (np.linalg.norm(step.translation()) > config.max_translation_per_frame
             or angle > config.max_rotation_per_frame_deg):
         return None, "implausible jump between frames"
     return X_RC, ""
@@ -238,7 +265,8 @@ def odometry_step(state: OdometryState, color: np.ndarray, depth: np.ndarray,
         new_state = OdometryState(RigidTransform(), frame, index + 1, state.num_failures, RigidTransform())
         return new_state, OdometryStatus(True, "", new_state.X_C0C, index, state.num_failures)
     if frame is not None:
-        X_KC, reason = rgbd_odometry(state.reference, frame, K, config)
+        # The last tracked pose relative to the keyframe: the guided backends' start.
+        X_KC, reason = rgbd_odometry(state.reference, frame, K, config, state.X_C0K.inverse() @ state.X_C0C)
         if X_KC is not None:
             X_C0C = state.X_C0K.multiply(X_KC)
             if _new_keyframe(X_KC, config):

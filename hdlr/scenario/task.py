@@ -63,7 +63,8 @@ class PerceptionConfig:
     # refinement cannot confirm is no slab estimate (measured on development looks under realistic
     # sensing: docs/sensing.md, "What realistic sensing broke").
     network: EstimatorConfig = dataclasses.field(
-        default_factory=lambda: EstimatorConfig(depth_refine=True, resolve_aliases=True, require_verified=["slab"]))
+        default_factory=lambda: EstimatorConfig(depth_refine=True, resolve_aliases=True, require_verified=["slab"],
+                                        prior_only=True))
     # Estimates scored below this are published as "no estimate". The networks' score is the
     # detection confidence times the pose's verification (the fraction of the model contour found
     # on image edges, or the PnP inlier ratio when the edge refinement did not apply): the peg, a

@@ -165,7 +165,7 @@ class PoseEstimator(LeafSystem):
 
     def __init__(self, estimator, obj_ids, period_s: float, latency_s: float,
                  min_score: float = 0.0, latency_sampler=None, clock_offset_s: float = 0.0,
-                 predicted_ids=()):
+                 predicted_ids=(), held_ids=()):
         super().__init__()
         if not period_s > 0 or latency_s < 0:
             raise ValueError("perception period must be positive and latency not negative")
@@ -191,9 +191,13 @@ class PoseEstimator(LeafSystem):
         # carried to this image by the rigid kinematics' motion since that pose's image, as a prior
         # for the estimator (the camera taken at the nominal tcp). Needs an estimator that takes
         # priors; the inputs ``filtered_estimates`` and ``X_BT_measured`` then exist.
-        self._predicted = tuple(int(i) for i in predicted_ids) if getattr(estimator, "supports_priors", False) else ()
+        # Objects that ride with the camera (the peg on the wrist): their last filtered pose is the
+        # prior as it is, replacing a fixed one (it has the mount's offsets in it).
+        priors_ok = getattr(estimator, "supports_priors", False)
+        self._predicted = tuple(int(i) for i in predicted_ids) if priors_ok else ()
+        self._held = tuple(int(i) for i in held_ids) if priors_ok else ()
         self.filtered_estimates_input = self.X_BT_measured_input = None
-        if self._predicted:
+        if self._predicted or self._held:
             self.filtered_estimates_input = self.DeclareAbstractInputPort("filtered_estimates", Value(EstimateSet()))
             self.X_BT_measured_input = self.DeclareAbstractInputPort("X_BT_measured", Value(RigidTransform()))
         self._state = self.DeclareAbstractState(Value(_EstimatorState(EstimateSet(), ())))
@@ -219,12 +223,13 @@ class PoseEstimator(LeafSystem):
         output.set_value(context.get_abstract_state(int(self._state)).get_value().published)
 
     def predicted_priors(self, context, captures) -> dict:
-        """{obj_id: X_CO} of the predicted objects whose filtered pose has an image in `captures`."""
-        if not self._predicted:
+        """{obj_id: X_CO}: the held objects' filtered poses, and the predicted objects' carried to
+        now, where their filtered pose has an image in `captures`."""
+        if not (self._predicted or self._held):
             return {}
         filtered = self.filtered_estimates_input.Eval(context)
         X_BT_now = self.X_BT_measured_input.Eval(context)
-        priors = {}
+        priors = {obj_id: filtered.get(obj_id).X_CO for obj_id in self._held if filtered.get(obj_id).valid}
         for obj_id in self._predicted:
             estimate = filtered.get(obj_id)
             if not estimate.valid:

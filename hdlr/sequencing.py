@@ -29,6 +29,13 @@ class SequencerConfig:
     hole_index: int = 3
     # Depth offset z_o of eq:psm4: the tip stops this far in front of the hole (m).
     depth_offset: float = 0.010
+    # Approach in two stages: while the measured lateral error exceeds approach_lateral_tolerance
+    # (m), a position command stops approach_standoff (m) further back than depth_offset, so that
+    # the depth error of an early command (calibration, depth bias) cannot put the peg on the
+    # slab's face beside the hole (measured under realistic sensing: a development case touched the
+    # face 0.6 mm deep on its first position command, 33 mm off the hole's axis). 0 turns it off.
+    approach_standoff: float = 0.03
+    approach_lateral_tolerance: float = 0.004
     # Update period of the sequencer (s); it also runs the calibration path's executor.
     period_s: float = 0.05
     # Time waited after a move has arrived before looking (s): the boom settles.
@@ -302,6 +309,9 @@ class LookThenMove:
             return self._finish(s, t, converged=False, reason=(
                 f"position not converged after {n} commands: lateral {1e3 * lateral:.2f} mm, "
                 f"depth {1e3 * depth:.2f} mm"))
+        if lateral > c.approach_lateral_tolerance and c.approach_standoff > 0:
+            # Not yet over the hole: stop short by the standoff (along the hole's normal, like z_o).
+            p_C = alignment.position_error_C(X_CO1, X_CO2, self.X_O2Hk, c.depth_offset + c.approach_standoff)
         p_B = alignment.calibrated_error(s.status.calibration.R_BC, p_C)  # eq:psm5
         goal = alignment.position_reference(
             s.goal.X_BT_ref.rotation(), X_BT.translation(), p_B)  # eq:psm6

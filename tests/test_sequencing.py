@@ -171,3 +171,21 @@ def test_non_finite_kinematics_aborts(bad):
     logic = _logic()
     changes = logic.step(_initial(logic), 0.05, EstimateSet(), bad, GoalStatus(), None)
     assert changes["status"].reason == "non-finite X_BT_measured: holding"
+
+
+def test_a_position_command_stands_off_until_the_peg_is_over_the_hole():
+    from hdlr import alignment
+
+    logic = _logic()
+    state, _ = _converged_look(logic, 5.0)
+    calibration = types.SimpleNamespace(success=True, R_BC=X_BT.rotation())
+    state = _apply(state, {"status": dataclasses.replace(state.status, phase="position", calibration=calibration)})
+    R_CHk = RollPitchYaw(np.radians([2.0, -3.0, 0.0])).ToRotationMatrix()
+    for lateral, offset in ((0.010, CONFIG.depth_offset + CONFIG.approach_standoff), (0.002, CONFIG.depth_offset)):
+        # the hole 0.3 m ahead of the peg tip, `lateral` to its side (in the hole frame)
+        p_CHk = X_CO1.translation() + R_CHk.matrix() @ [lateral, 0.0, 0.3]
+        X_CO2 = RigidTransform(R_CHk, p_CHk) @ X_O2HK.inverse()
+        sent = logic._position(state, 5.0, X_CO1, X_CO2, X_BT, GoalStatus(accepted=1))
+        p_C = alignment.position_error_C(X_CO1, X_CO2, X_O2HK, offset)
+        expected = X_BT.translation() + X_BT.rotation().matrix() @ p_C
+        assert np.allclose(sent.goal.X_BT_ref.translation(), expected, atol=1e-9), lateral

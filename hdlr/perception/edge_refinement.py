@@ -83,6 +83,19 @@ class EdgeRefinementResult:
     support_before: float = 0.0
     support_after: float = 0.0
     reason: str = ""
+    # The refinement did not improve the start's support, so the start pose is kept (R_CM, t_CM_mm);
+    # the start itself is as confirmed by the image as support_before says.
+    kept_start: bool = False
+
+    @property
+    def usable(self) -> bool:
+        """A pose the image's edges were measured on: refined, or a start the refinement kept."""
+        return self.applied or self.kept_start
+
+    @property
+    def support(self) -> float:
+        """The edge support of the returned pose."""
+        return self.support_after if self.applied else (self.support_before if self.kept_start else 0.0)
 
 
 class MaskSampler:
@@ -269,7 +282,7 @@ def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: 
     support1, _ = problem.support(R, t)
     if support1 < support0:
         return keep(f"edge support fell ({support0:.2f} -> {support1:.2f})", matches=matches,
-                    support_before=support0, support_after=support1)
+                    support_before=support0, support_after=support1, kept_start=True)
     return EdgeRefinementResult(R, t, True, matches, support0, support1)
 
 

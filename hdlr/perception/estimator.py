@@ -282,14 +282,14 @@ class PoseEstimatorPipeline:
 
         edge = refine_pose_with_edges(prior.rotation().matrix(), 1000.0 * prior.translation(), rgb, K,
                                       self._edges(obj_id), self.config.edges, None, others)
-        if not (edge.applied and edge.support_after >= self.config.min_verification
+        if not (edge.usable and edge.support >= self.config.min_verification
                 and self._within_gate(edge, prior, obj_id)):
             return missed
         X_CO = RigidTransform(RotationMatrix(orthonormal(edge.R_CM)), np.asarray(edge.t_CM_mm) / 1000.0)
-        return PoseEstimate(obj_id, X_CO, float(self.config.prior_only_score * edge.support_after),
+        return PoseEstimate(obj_id, X_CO, float(self.config.prior_only_score * edge.support),
                             source=SOURCE_NETWORK + "+prior-only+edges", detection_box=missed.detection_box,
                             detection_score=missed.detection_score, edge_refined=True,
-                            edge_support=edge.support_after, from_prior=True)
+                            edge_support=edge.support, from_prior=True)
 
     def _within_gate(self, edge, prior, obj_id) -> bool:
         """The refined pose lies within the prior's gate (translation, angle between z axes)."""
@@ -308,8 +308,8 @@ class PoseEstimatorPipeline:
 
         def refine(R0, t0):
             result = refine_pose_with_edges(R0, t0, rgb, K, self._edges(obj_id), self.config.edges, None, others)
-            if result.applied and prior is not None and not self._within_gate(result, prior, obj_id):
-                return dataclasses.replace(result, applied=False)
+            if result.usable and prior is not None and not self._within_gate(result, prior, obj_id):
+                return dataclasses.replace(result, applied=False, kept_start=False)
             return result
 
         best, shift = resolve_aliases(edge, refine, grid_pitches_mm(SlabGeometry().hole_centres_xy))
@@ -357,17 +357,17 @@ class PoseEstimatorPipeline:
             mask = MaskSampler.from_crop(mask_prob, crop, s)
             best, best_support = None, -1.0
             for is_prior, R0, t0 in starts:
-                # The prior start trusts no network mask: when the prior is needed, the networks are
-                # what failed, and an object with a prior (the peg on the wrist) is the one nearest to
-                # the camera, which the other object's mask cannot hide.
+                # The prior start trusts no network mask: when the prior is needed, the networks are what
+                # failed, and the peg (the object with a prior) is nearest the camera: no mask hides it.
                 edge = refine_pose_with_edges(R0, t0, rgb, K, self._edges(obj_id), self.config.edges,
                                               None if is_prior else mask, [] if is_prior else others)
                 # Contour samples confirmed on image edges: a far-off pose with a tiny, partly
                 # matching contour must not beat the object's whole outline.
-                confirmed = edge.support_after * edge.matches
-                if edge.applied and prior is not None and not self._within_gate(edge, prior, obj_id):
+                # A start the refinement could not improve is kept as it is (edge.usable).
+                confirmed = edge.support * edge.matches
+                if edge.usable and prior is not None and not self._within_gate(edge, prior, obj_id):
                     continue
-                if edge.applied and confirmed > best_support:
+                if edge.usable and confirmed > best_support:
                     best, best_support = (is_prior, edge), confirmed
             if best is None and pnp.R_CM is None:
                 return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,
@@ -377,7 +377,7 @@ class PoseEstimatorPipeline:
                 from_prior, edge = best
                 edge, shifted = self._resolve_aliases(obj_id, edge, rgb, K, others, prior)
                 source += "+alias" if shifted else ""
-                R, t, edge_refined, support = edge.R_CM, edge.t_CM_mm, True, edge.support_after
+                R, t, edge_refined, support = edge.R_CM, edge.t_CM_mm, True, edge.support
                 source += ("+prior" if from_prior else "") + "+edges"
         if refine_edges and not edge_refined and OBJECT_NAMES.get(obj_id) in self.config.require_verified:
             return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,

@@ -37,8 +37,8 @@ def grid_pitches_mm(centres_xy_m) -> list[tuple[float, float, float]]:
 def confirmed(edge) -> float:
     """Contour samples of a refined pose confirmed on image edges (the pipeline's comparison:
     support times matches, so that a tiny partly matching contour never beats a whole outline);
-    -1 where the refinement did not apply."""
-    return float(edge.support_after * edge.matches) if edge.applied else -1.0
+    -1 where the refinement gave no pose it measured (EdgeRefinementResult.usable)."""
+    return float(edge.support * edge.matches) if edge.usable else -1.0
 
 
 def resolve_aliases(edge, refine, shifts_mm, margin: float = 1.2, max_turn_deg: float = 3.0):

@@ -9,6 +9,7 @@ each image through the sensor model it names.
 from dataclasses import dataclass, field
 
 from hdlr.models.objects import SlabGeometry
+from hdlr.perception.appearance import TRAIN, UnseenAppearanceConfig, check_family, check_renderer
 from hdlr.perception.sensor_model import SENSOR_PRESETS, SensorModelConfig, sensor_preset
 
 
@@ -94,6 +95,14 @@ class DatasetConfig:
     approach_standoff_max: float = 0.25
     approach_lateral_max: float = 0.04
     approach_tilt_max_deg: float = 6.0
+    # Appearance family (hdlr.perception.appearance, docs/appearance.md): "train" (the training
+    # family, the default) or "unseen" (evaluation splits only; `hdlr train` refuses them), and the
+    # unseen family's ranges.
+    appearance: str = TRAIN
+    unseen: UnseenAppearanceConfig = field(default_factory=UnseenAppearanceConfig)
+    # Drake render engine: "vtk" (RenderEngineVtk, the default) or "gl" (RenderEngineGl; hdlr starts
+    # a virtual X display where none is set). The camera is the same; only the renderer differs.
+    renderer: str = "vtk"
 
     def validate(self):
         def need(condition, message):
@@ -130,6 +139,9 @@ class DatasetConfig:
              "need 0 < approach_standoff_min <= approach_standoff_max (the peg may not pierce the slab)")
         need(self.approach_lateral_max >= 0 and 0 <= self.approach_tilt_max_deg < 30,
              "approach_lateral_max must be >= 0 and approach_tilt_max_deg in [0, 30)")
+        check_family(self.appearance)
+        check_renderer(self.renderer)
+        self.unseen.validate()
 
     def sensor_model_config(self) -> SensorModelConfig:
         """The sensor model the images go through: `sensor_model`, or else the `sensing` preset."""

@@ -1,5 +1,8 @@
 """Procedural textures for domain randomization: backgrounds (noise, stripes, checker, bricks) and
-brushed or cast metal, drawn from an explicit generator (plain numpy and OpenCV)."""
+brushed or cast metal, drawn from an explicit generator (plain numpy and OpenCV).
+
+These are the training family's textures (`TRAIN_TEXTURE_KINDS`); the unseen appearance family
+(hdlr.perception.appearance) draws its own, other kinds, from hdlr.perception.unseen_textures."""
 
 from pathlib import Path
 
@@ -19,8 +22,18 @@ def _smooth_noise(generator, size, scale):
     return noise / max(noise.max(), 1e-6)
 
 
+# The kinds of texture the training family draws: make_background_texture's four and the metal.
+BACKGROUND_KINDS = ("noise", "stripes", "checker", "bricks")
+TRAIN_TEXTURE_KINDS = (*BACKGROUND_KINDS, "metal")
+
+
 def make_background_texture(generator: np.random.Generator, size: int = 256) -> np.ndarray:
     """A procedural RGB texture: noise, stripes, checker or bricks in random colours."""
+    return draw_background_texture(generator, size)[1]
+
+
+def draw_background_texture(generator: np.random.Generator, size: int = 256) -> tuple[str, np.ndarray]:
+    """(kind, texture) of `make_background_texture`: the same draws, the kind named."""
     kind = generator.integers(4)
     c0, c1 = generator.uniform(0.05, 0.95, 3), generator.uniform(0.05, 0.95, 3)
     yy, xx = np.mgrid[0:size, 0:size].astype(np.float32) / size
@@ -42,7 +55,7 @@ def make_background_texture(generator: np.random.Generator, size: int = 256) -> 
     t = t[..., None]
     image = (1 - t) * c0 + t * c1
     image += generator.normal(0, 0.02, image.shape)
-    return (np.clip(image, 0, 1) * 255).astype(np.uint8)
+    return BACKGROUND_KINDS[int(kind)], (np.clip(image, 0, 1) * 255).astype(np.uint8)
 
 
 def make_metal_texture(generator: np.random.Generator, size: int = 256) -> np.ndarray:
@@ -52,7 +65,6 @@ def make_metal_texture(generator: np.random.Generator, size: int = 256) -> np.nd
     spots = _smooth_noise(generator, size, int(generator.integers(8, 48)))
     value = base[None, None, :] * (0.8 + 0.25 * streaks[..., None] + 0.15 * (spots[..., None] - 0.5))
     return (np.clip(value, 0, 1) * 255).astype(np.uint8)
-
 
 
 def write_texture(path: Path, rgb: np.ndarray) -> str:

@@ -14,6 +14,10 @@ $(STAMP): pyproject.toml
 	@if ! ldconfig -p | grep -q libusb-1.0.so.0; then \
 		(apt-get update -qq && apt-get install -y -qq libusb-1.0-0) || \
 		echo "warning: could not install libusb-1.0-0 (open3d needs it)"; fi
+	@# Drake's RenderEngineGl (renderer: gl) needs an X server; hdlr starts Xvfb itself where DISPLAY is unset.
+	@if ! command -v Xvfb >/dev/null 2>&1; then \
+		(apt-get update -qq && apt-get install -y -qq xvfb) || \
+		echo "warning: could not install xvfb (the GL renderer needs it; VTK, the default, does not)"; fi
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0

@@ -96,9 +96,29 @@ def odometry_texture(config: OdometrySceneConfig, index: int) -> str:
     return str(path)
 
 
+def unseen_odometry_texture(config: OdometrySceneConfig, index: int, kinds) -> str:
+    """Path of a PNG of the unseen appearance family's backgrounds (`kinds`) for poster or box
+    `index` (written once, then reused): the posters of a scene whose appearance is "unseen"."""
+    import cv2
+
+    from hdlr.perception.unseen_textures import draw_unseen_background_texture
+
+    folder = Path(tempfile.gettempdir()) / "hdlr_odometry_textures"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"unseen_{config.texture_seed}_{index}_{config.texture_size}_{'-'.join(kinds)}.png"
+    if not path.is_file():
+        rng = np.random.default_rng([config.texture_seed, index, 1])
+        _, image = draw_unseen_background_texture(rng, config.texture_size, list(kinds))
+        temporary = path.with_suffix(f".{np.random.default_rng().integers(1 << 30)}.png")
+        cv2.imwrite(str(temporary), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        temporary.replace(path)  # atomic: parallel builds never read half a file
+    return str(path)
+
+
 def add_odometry_scene(vision: VisionStation, scenario: Scenario) -> None:
     """Registers the posters and boxes of ``scene.odometry_textures`` as anchored perception
-    geometry (world-fixed)."""
+    geometry (world-fixed); with ``scene.appearance`` "unseen" their textures are the unseen
+    family's poster kinds."""
     config = scenario.scene.odometry_textures
     if not config.enabled:
         return
@@ -118,7 +138,10 @@ def add_odometry_scene(vision: VisionStation, scenario: Scenario) -> None:
             plant.get_source_id(), GeometryInstance(X_WG, Box(*size), name))
         properties = PerceptionProperties()
         properties.AddProperty("phong", "diffuse", Rgba(1.0, 1.0, 1.0, 1.0))
-        properties.AddProperty("phong", "diffuse_map", odometry_texture(config, i))
+        unseen = room.appearance == "unseen"
+        texture = (unseen_odometry_texture(config, i, room.unseen_appearance.poster_kinds) if unseen
+                   else odometry_texture(config, i))
+        properties.AddProperty("phong", "diffuse_map", texture)
         properties.AddProperty("label", "id", RenderLabel.kDontCare)
         scene_graph.AssignRole(plant.get_source_id(), geometry, properties)
 

@@ -15,11 +15,13 @@ generator, `add_scene` draws this case's hole offsets and peg size deviation
 from them. Perception keeps the CAD; the evaluation reads the truth from `SceneObjects`.
 """
 
-from dataclasses import dataclass, field
+import tempfile
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from hdlr.diagrams.render_engines import make_render_engine
 from hdlr.models.objects import (
     PEG_OBJ_ID,
     PEG_OBJ_PATH,
@@ -32,7 +34,14 @@ from hdlr.models.objects import (
     sample_manufacturing_deviation,
 )
 from hdlr.models.objects.make_objects import manufactured_obj_paths
+from hdlr.perception.appearance import UNSEEN, Appearance, LightSpec, MaterialSpec, ShapeSpec, draw_unseen_appearance
+from hdlr.perception.gltf_mesh import PbrMaterial, box_mesh, content_name, read_obj, write_gltf
+from hdlr.perception.occluders import loop_occluder_pose
+from hdlr.perception.textures import write_texture
 from hdlr.scenario.vision import ObjectsConfig, SceneConfig
+
+# Where the closed loop's unseen-family textures and glTF files go (named by content, written once).
+LOOP_ASSET_DIR = Path(tempfile.gettempdir()) / "hdlr_appearance"
 
 
 @dataclass
@@ -48,6 +57,7 @@ class SceneObjects:
     peg_geometry_true: PegGeometry = field(default_factory=PegGeometry)
     slab_geometry_true: SlabGeometry = field(default_factory=SlabGeometry)
     manufacturing: ManufacturingDeviation = field(default_factory=ManufacturingDeviation)
+    appearance: Appearance | None = None  # the unseen family's draw (None: the train room)
 
 
 def _rgba(values):
@@ -86,33 +96,76 @@ def register_visual(
     return geometry_id
 
 
-def make_render_engine_params(config: SceneConfig):
-    """RenderEngineVtkParams with the configured lights (EGL backend works headless)."""
-    from pydrake.geometry import LightParameter, RenderEngineVtkParams, Rgba
-
-    params = RenderEngineVtkParams()
-    params.backend = "EGL"
-    params.default_clear_color = list(config.clear_rgb)
+def scene_lights(config: SceneConfig) -> list[LightSpec]:
+    """The room's lights: the world point lights of `config` and the camera headlight."""
     positions = np.asarray(config.light_positions, dtype=float)
     if positions.size % 3:
         raise ValueError("scene: light_positions must hold x, y, z triples")
-    lights = [
-        LightParameter(type="point", color=Rgba(1, 1, 1, 1), position=p, frame="world",
-                       intensity=config.light_intensity)
-        for p in positions.reshape(-1, 3)
-    ]
+    lights = [LightSpec("point", "world", intensity=config.light_intensity, position=tuple(p))
+              for p in positions.reshape(-1, 3)]
     if config.headlight_intensity > 0:
-        lights.append(LightParameter(type="directional", frame="camera", intensity=config.headlight_intensity))
-    params.lights = lights
-    return params
+        lights.append(LightSpec("directional", "camera", intensity=config.headlight_intensity))
+    return lights
 
 
-def add_renderer(scene_graph, config: SceneConfig, params=None):
-    """Adds the VTK render engine (lights from `config` unless params given), once."""
-    from pydrake.geometry import MakeRenderEngineVtk
-
+def add_renderer(scene_graph, config: SceneConfig, engine=None):
+    """Adds the render engine `config.renderer` ("vtk" or "gl") under `config.renderer_name`, with
+    the room's lights unless an engine is given, once."""
     if not scene_graph.HasRenderer(config.renderer_name):
-        scene_graph.AddRenderer(config.renderer_name, MakeRenderEngineVtk(params or make_render_engine_params(config)))
+        scene_graph.AddRenderer(config.renderer_name, engine or make_render_engine(
+            config.renderer, config.clear_rgb, scene_lights(config)))
+
+
+def texture_file(material: MaterialSpec, folder: Path) -> Path | None:
+    """The PNG of the material's texture in `folder`, named by its content (written once); None
+    without a texture."""
+    if material.texture is None:
+        return None
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"texture_{content_name(material.texture)}.png"
+    if not path.is_file():
+        write_texture(path, material.texture)
+    return path
+
+
+def make_appearance_engine(renderer: str, appearance: Appearance):
+    """The render engine of an appearance: its clear colour, lights and shadows."""
+    return make_render_engine(renderer, appearance.clear_rgb, appearance.lights, appearance.cast_shadows,
+                              appearance.shadow_map_size)
+
+
+def register_material(plant, scene_graph, body, X_BG, shape, name, material: MaterialSpec, folder: Path,
+                      label=None, obj_path: Path | None = None):
+    """Registers `shape` on `body` with `material`: Phong colour and texture through `register_visual`,
+    or a PBR material through a glTF file written into `folder` (of the OBJ at `obj_path`, or of a
+    Box `shape`). Files are named by their content (written once). Returns the GeometryId."""
+    from pydrake.geometry import Box, GeometryInstance, IllustrationProperties, Mesh, PerceptionProperties, RenderLabel
+
+    texture = texture_file(material, folder)
+    if not material.pbr:
+        return register_visual(plant, scene_graph, body, X_BG, shape, name, material.rgba,
+                               None if texture is None else str(texture), label)
+    if obj_path is not None:
+        mesh = read_obj(obj_path)
+    elif isinstance(shape, Box):
+        mesh = box_mesh([shape.width(), shape.depth(), shape.height()])
+    else:
+        raise ValueError(f"{name}: a PBR material needs a mesh or a box, got {type(shape).__name__}")
+    pbr = PbrMaterial(material.rgba, material.metallic, material.roughness, texture and texture.name)
+    path = folder / f"{name}_{content_name(*mesh, repr(pbr))}.gltf"
+    if not path.is_file():
+        write_gltf(path, *mesh, pbr)
+    frame_id = plant.GetBodyFrameIdOrThrow(body.index())
+    geometry_id = scene_graph.RegisterGeometry(plant.get_source_id(), frame_id,
+                                               GeometryInstance(X_BG, Mesh(str(path)), name))
+    illustration = IllustrationProperties()
+    illustration.AddProperty("phong", "diffuse", _rgba(material.rgba))
+    scene_graph.AssignRole(plant.get_source_id(), geometry_id, illustration)
+    perception = PerceptionProperties()  # the glTF's own material: no Phong properties beside it
+    perception.AddProperty("label", "id", label if label is not None else RenderLabel.kDontCare)
+    scene_graph.AssignRole(plant.get_source_id(), geometry_id, perception)
+    return geometry_id
 
 
 def transform_from(p, rpy_deg):
@@ -142,8 +195,10 @@ def model_instance_named(plant, name):
     return plant.AddModelInstance(name)
 
 
-def add_peg_body(plant, scene_graph, name="peg", rgba=None, obj_path: Path = PEG_OBJ_PATH, diffuse_map=None):
-    """A peg body (mass 0.35 kg, PLA) with its mesh in O1 and render label PEG_OBJ_ID."""
+def add_peg_body(plant, scene_graph, name="peg", rgba=None, obj_path: Path = PEG_OBJ_PATH, diffuse_map=None,
+                 material: MaterialSpec | None = None, folder: Path | None = None):
+    """A peg body (mass 0.35 kg, PLA) with its mesh in O1 and render label PEG_OBJ_ID; `material`
+    (files in `folder`) replaces rgba / diffuse_map."""
     from pydrake.geometry import Mesh, RenderLabel
     from pydrake.multibody.tree import SpatialInertia, UnitInertia
 
@@ -156,14 +211,20 @@ def add_peg_body(plant, scene_graph, name="peg", rgba=None, obj_path: Path = PEG
     body = plant.AddRigidBody(name, model_instance_named(plant, name), inertia)
     from pydrake.math import RigidTransform
 
+    if material is not None:
+        register_material(plant, scene_graph, body, RigidTransform(), Mesh(str(obj_path)), name, material, folder,
+                          RenderLabel(PEG_OBJ_ID), obj_path)
+        return body
     register_visual(plant, scene_graph, body, RigidTransform(), Mesh(str(obj_path)), name,
                     rgba or [0.85, 0.85, 0.80, 1.0], diffuse_map, RenderLabel(PEG_OBJ_ID),
                     perception_rgba="same" if rgba is not None or diffuse_map is not None else None)
     return body
 
 
-def add_slab_body(plant, scene_graph, name="slab", rgba=None, obj_path: Path = SLAB_OBJ_PATH, diffuse_map=None):
-    """A slab body (aluminium, 6 kg) with its mesh in O2 and render label SLAB_OBJ_ID."""
+def add_slab_body(plant, scene_graph, name="slab", rgba=None, obj_path: Path = SLAB_OBJ_PATH, diffuse_map=None,
+                  material: MaterialSpec | None = None, folder: Path | None = None):
+    """A slab body (aluminium, 6 kg) with its mesh in O2 and render label SLAB_OBJ_ID; `material`
+    (files in `folder`) replaces rgba / diffuse_map."""
     from pydrake.geometry import Mesh, RenderLabel
     from pydrake.math import RigidTransform
     from pydrake.multibody.tree import SpatialInertia, UnitInertia
@@ -176,15 +237,20 @@ def add_slab_body(plant, scene_graph, name="slab", rgba=None, obj_path: Path = S
         .ShiftFromCenterOfMass([0, 0, -slab.thickness / 2]),
     )
     body = plant.AddRigidBody(name, model_instance_named(plant, name), inertia)
+    if material is not None:
+        register_material(plant, scene_graph, body, RigidTransform(), Mesh(str(obj_path)), name, material, folder,
+                          RenderLabel(SLAB_OBJ_ID), obj_path)
+        return body
     register_visual(plant, scene_graph, body, RigidTransform(), Mesh(str(obj_path)), name,
                     rgba or [0.70, 0.72, 0.75, 1.0], diffuse_map, RenderLabel(SLAB_OBJ_ID),
                     perception_rgba="same" if rgba is not None or diffuse_map is not None else None)
     return body
 
 
-def weld_peg(plant, scene_graph, parent_frame, X_PO1, name="peg", obj_path: Path = PEG_OBJ_PATH):
+def weld_peg(plant, scene_graph, parent_frame, X_PO1, name="peg", obj_path: Path = PEG_OBJ_PATH,
+             material: MaterialSpec | None = None, folder: Path | None = None):
     """Adds the peg and welds O1 at X_PO1 in parent_frame (e.g. the crane's `wrist_flange`)."""
-    body = add_peg_body(plant, scene_graph, name, obj_path=obj_path)
+    body = add_peg_body(plant, scene_graph, name, obj_path=obj_path, material=material, folder=folder)
     plant.WeldFrames(parent_frame, body.body_frame(), X_PO1)
     return body
 
@@ -206,6 +272,15 @@ def add_room(plant, scene_graph, config: SceneConfig, floor_map=None, wall_map=N
         register_visual(plant, scene_graph, world,
                         RigidTransform([config.back_wall_x / 2, side * (config.side_wall_y + t / 2), h / 2]),
                         Box(length, t, h), f"side_wall_{'left' if side > 0 else 'right'}", config.wall_rgba, wall_map)
+
+
+def add_occluder(plant, scene_graph, body, spec: ShapeSpec, X_BG, folder: Path, name: str):
+    """An occluder of the unseen family (a "cable" Cylinder or a "plate" Box) on `body`, unlabelled."""
+    from pydrake.geometry import Box, Cylinder
+
+    size = np.asarray(spec.size, float)
+    shape = Cylinder(size[0], size[1]) if spec.shape == "cable" else Box(*size)
+    return register_material(plant, scene_graph, body, X_BG, shape, name, spec.material, folder)
 
 
 def add_slab_stand(plant, scene_graph, slab_body, height, name="slab_stand"):
@@ -231,7 +306,7 @@ def manufactured_objects(config: ObjectsConfig, tolerance_generator: np.random.G
 
 
 def add_scene(builder, plant, scene_graph, config: SceneConfig, peg_parent_frame=None, generator=None,
-              slab_mount=None, tolerance_generator=None):
+              slab_mount=None, tolerance_generator=None, appearance_generator=None):
     """Adds the renderer, room, slab (welded to the world at X_WO2) and, if given a frame, the peg.
 
     `slab_mount(plant, slab_body, X_WO2)`, if given, mounts the slab instead of the weld (the
@@ -239,28 +314,43 @@ def add_scene(builder, plant, scene_graph, config: SceneConfig, peg_parent_frame
     Call before plant.Finalize(). The peg mount is the nominal X_FO1 times an
     offset drawn from `generator` (np.random.Generator; no offset without one). The slab's
     holes and the peg's size deviate from CAD by the manufacturing tolerance drawn from
-    `tolerance_generator` (exact CAD without one).
+    `tolerance_generator` (exact CAD without one). With `config.appearance` "unseen", the lights,
+    room textures, the objects' materials and the occluders are drawn from `appearance_generator`
+    (hdlr.perception.appearance; files in LOOP_ASSET_DIR).
     Returns SceneObjects.
     """
     del builder  # everything added here lives in the plant / scene graph
-    add_renderer(scene_graph, config)
-    add_room(plant, scene_graph, config)
+    appearance = None
+    if config.appearance == UNSEEN:
+        appearance = draw_unseen_appearance(config.unseen_appearance, appearance_generator or np.random.default_rng(0),
+                                            tool_holder=False)
+        add_renderer(scene_graph, config, make_appearance_engine(config.renderer, appearance))
+        floor, wall = (str(texture_file(m, LOOP_ASSET_DIR)) for m in (appearance.floor, appearance.wall))
+        add_room(plant, scene_graph, replace(config, floor_rgba=[1.0] * 4, wall_rgba=[1.0] * 4), floor, wall)
+    else:
+        add_renderer(scene_graph, config)
+        add_room(plant, scene_graph, config)
     objects = config.objects
     manufacturing = manufactured_objects(objects, tolerance_generator)
     peg_obj, slab_obj = manufactured_obj_paths(manufacturing)
     X_WO2 = transform_from(objects.p_WO2, objects.rpy_WO2_deg)
-    slab_body = add_slab_body(plant, scene_graph, obj_path=slab_obj)
+    slab_body = add_slab_body(plant, scene_graph, obj_path=slab_obj, material=appearance and appearance.slab,
+                              folder=LOOP_ASSET_DIR)
     if slab_mount is None:
         plant.WeldFrames(plant.world_frame(), slab_body.body_frame(), X_WO2)
     else:
         slab_mount(plant, slab_body, X_WO2)
     if objects.slab_stand:
         add_slab_stand(plant, scene_graph, slab_body, X_WO2.translation()[2] - SlabGeometry().height / 2)
+    for k, spec in enumerate(appearance.occluders if appearance is not None else []):
+        add_occluder(plant, scene_graph, slab_body, spec, loop_occluder_pose(spec, appearance_generator),
+                     LOOP_ASSET_DIR, f"occluder_{spec.shape}_{k}")
     peg_body, X_FO1 = None, None
     if peg_parent_frame is not None:
         X_FO1 = sample_peg_mount(objects, generator) if generator is not None else nominal_peg_mount(objects)
-        peg_body = weld_peg(plant, scene_graph, peg_parent_frame, X_FO1, obj_path=peg_obj)
+        peg_body = weld_peg(plant, scene_graph, peg_parent_frame, X_FO1, obj_path=peg_obj,
+                            material=appearance and appearance.peg, folder=LOOP_ASSET_DIR)
     slab_true = manufacturing.slab()
     return SceneObjects(slab_body=slab_body, peg_body=peg_body, X_FO1=X_FO1,
                         X_O2Hk_true=hole_frames(slab_true), peg_geometry_true=manufacturing.peg(),
-                        slab_geometry_true=slab_true, manufacturing=manufacturing)
+                        slab_geometry_true=slab_true, manufacturing=manufacturing, appearance=appearance)

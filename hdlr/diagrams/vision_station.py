@@ -136,6 +136,7 @@ def add_vision_station(
             builder, plant, scene_graph, scenario.scene, peg_parent_frame=flange,
             generator=peg_mount_generator(scenario), slab_mount=slab_mount(scenario),
             tolerance_generator=np.random.default_rng([scenario.random_seed, 5]),
+            appearance_generator=np.random.default_rng([scenario.random_seed, 6]),
         )
 
     control = add_crane_control(builder, scenario, meshcat, plant_setup=setup)

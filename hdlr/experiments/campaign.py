@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hdlr.diagrams.virtual_display import ensure_display
 from hdlr.experiments.campaign_table import campaign_table, code_version, json_ready, not_converged, table_heading
 from hdlr.experiments.job_pool import run_jobs
 from hdlr.experiments.outcomes import case_fault, fault_counts, fault_table, oracle_note
@@ -195,6 +196,8 @@ def run_campaign(cases: list[Scenario], out=None, workers: int = 1, ray_address:
     numbers = list(range(1, len(cases) + 1)) if todo is None else list(todo)
     jobs = {k: (k, cases[k - 1]) for k in numbers}
     first_errors = {}
+    if workers > 1 and ray_address is None and any(cases[k - 1].scene.renderer == "gl" for k in numbers):
+        ensure_display()  # one virtual display for all the workers, which inherit DISPLAY
 
     def on_retry(key, error, attempt):
         first_errors.setdefault(key, error)
@@ -357,7 +360,7 @@ def campaign(base: Scenario, cases: int, seed: int, out, workers: int = 2, ray_a
 def campaign_header(base: Scenario, rows: list[dict], seed: int) -> dict:
     """What a campaign ran with, for its table and the side-by-side one: the sensing preset (the
     rows' `sensing`, else the base scenario's), the pose estimation mode, estimator, odometry,
-    seed and its role, and the commit(s) the rows ran at."""
+    renderer and appearance family, seed and its role, and the commit(s) the rows ran at."""
     estimators = sorted({str(r.get("estimator", "?")) for r in rows})
     sensing = sorted({str(r["sensing"]) for r in rows if r.get("sensing")}) or [base.sensing.preset]
     rgbd = base.perception.network.depth_refine
@@ -367,5 +370,6 @@ def campaign_header(base: Scenario, rows: list[dict], seed: int) -> dict:
         code["mixed"] = sorted(str(json.loads(c).get("commit")) for c in codes)
     return {"sensing": ", ".join(sensing),
             "pose_mode": "oracle" if estimators == ["oracle"] else ("RGB-D" if rgbd else "RGB-only"),
-            "estimator": estimators, "odometry": base.perception.odometry, "seed": int(seed),
+            "estimator": estimators, "odometry": base.perception.odometry, "renderer": base.scene.renderer,
+            "appearance": base.scene.appearance, "seed": int(seed),
             "seed_role": seed_role(seed), "code": code}

@@ -7,6 +7,11 @@ distractors. Each chunk (one BOP scene folder, one job of hdlr.experiments.job_p
 from its own generator seeded with (seed, chunk index), so any chunk can be rendered again, by
 any worker, with the same result.
 
+Appearance and renderer: `DatasetConfig.appearance` picks the family each setting is drawn from
+("train", the default; "unseen" for evaluation splits only, docs/appearance.md) and
+`DatasetConfig.renderer` the render engine ("vtk", the default, or "gl" on a display hdlr starts
+itself where none is set).
+
 Sensing: the scene renders a pinhole image a little wider than the camera's (the lens margin);
 each image then goes through the camera sensor model named by `DatasetConfig.sensing` with a fresh
 case from its own seed, and is undistorted with that case's calibrated intrinsics, which become its
@@ -32,11 +37,13 @@ from pathlib import Path
 import numpy as np
 
 from hdlr.diagrams.render_scene import bare_object_meshes, dataset_camera, make_render_scene, render_camera
+from hdlr.diagrams.virtual_display import ensure_display
 from hdlr.experiments.job_pool import run_jobs
 from hdlr.models.objects import BOP_MODELS_DIR, PEG_OBJ_ID, SLAB_OBJ_ID
 from hdlr.perception import bop
 from hdlr.perception.dataset_config import DatasetConfig
 from hdlr.perception.dataset_noise import DatasetCamera
+from hdlr.perception.occluders import sample_occluder_pose
 from hdlr.perception.pose_sampling import sample_distractor_pose, sample_poses
 
 DONE_MARKER = "chunk_done.json"
@@ -144,7 +151,10 @@ def render_chunk(config: DatasetConfig, chunk_index: int, chunk_dir: Path) -> di
             X_WC, X_WO2, X_CO1 = sample_poses(config, camera, generator, vertices_m[PEG_OBJ_ID],
                                               vertices_m[SLAB_OBJ_ID])
             X_WD = [sample_distractor_pose(generator, X_WC, X_WO2) for _ in scene.distractor_bodies]
-            rgb, depth, label = scene.render(X_WC, X_WO2, X_CO1, X_WD)
+            X_O2C = X_WO2.inverse() @ X_WC
+            X_WG = [X_WO2 @ sample_occluder_pose(spec, generator, X_O2C, X_CO1, vertices_m[PEG_OBJ_ID])
+                    for spec in scene.appearance.occluders]  # none in the training family
+            rgb, depth, label = scene.render(X_WC, X_WO2, X_CO1, X_WD, X_WG)
             # Sensor model, files and annotations on the writer thread. The sensor draws from the
             # image's own child stream of the chunk's seed (not from `generator`), so the result
             # does not depend on the threads' timing, and the poses and scenes do not depend on
@@ -266,6 +276,8 @@ def generate_dataset(
     config.validate()
     if retries < 0:
         raise ValueError(f"retries must be >= 0, got {retries}")
+    if config.renderer == "gl" and ray_address is None:
+        ensure_display()  # before the workers start: they render on this process's display
     camera = dataset_camera(config)
     # Pre-flight: constraints that admit no pose are an error now, not a failed chunk later.
     vertices_m = {obj_id: v / 1000.0 for obj_id, (v, _) in _load_models().items()}

@@ -146,6 +146,10 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
                           if odometry == "oracle" else "visual odometry"),
         "scenario_seed": scenario.random_seed,
         "sensing": sensing.preset if sensing is not None else "ideal",
+        # What rendered the camera's images and in which appearance family (docs/appearance.md).
+        "renderer": scenario.scene.renderer,
+        "appearance": scenario.scene.appearance,
+        "appearance_lighting": scene.appearance.lighting if getattr(scene, "appearance", None) else "train",
         # The seeded camera mounting error (the true camera against the kinematic tcp).
         "camera_mount_error_deg": float(getattr(vision, "camera_mount_error_deg", 0.0)),
         "camera_mount_error_mm": float(getattr(vision, "camera_mount_error_mm", 0.0)),

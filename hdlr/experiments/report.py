@@ -12,12 +12,18 @@ def _triple(values, digits: int = 2) -> str:
 
 
 def world_line(summary: dict) -> str:
-    """The case's world: sensing preset, camera mounting error and manufacturing deviation."""
+    """The case's world: renderer and appearance (where not the defaults), sensing preset, camera
+    mounting error and manufacturing deviation."""
     world = summary.get("world_tolerance", {})
     tolerance = ("exact CAD" if world.get("exact_cad", True) else
                  f"hole centre {_triple(world['hole_offset_mm'])} mm off CAD, peg radius "
                  f"{world['peg_radius_delta_mm']:+.2f} mm, length {world['peg_length_delta_mm']:+.2f} mm")
-    return (f"sensing {summary.get('sensing', 'ideal')}, camera mount error "
+    looks = []
+    if summary.get("renderer", "vtk") != "vtk":
+        looks.append(f"renderer {summary['renderer']}")
+    if summary.get("appearance", "train") != "train":
+        looks.append(f"appearance {summary['appearance']} ({summary.get('appearance_lighting', '?')} light)")
+    return (", ".join(looks + [""]) + f"sensing {summary.get('sensing', 'ideal')}, camera mount error "
             f"{summary.get('camera_mount_error_deg', 0.0):.2f} deg / "
             f"{summary.get('camera_mount_error_mm', 0.0):.1f} mm, objects: {tolerance}")
 

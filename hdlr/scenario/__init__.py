@@ -151,5 +151,6 @@ def validate_scenario(scenario: Scenario) -> None:
     if min(scenario.joint_control.time_constant_s) < 0.0:
         raise ValueError("joint_control.time_constant_s must not be negative")
     scenario.sensing.validate()
+    scenario.scene.validate()
     if scenario.encoder.noise_std_rad < 0.0:
         raise ValueError("encoder.noise_std_rad must not be negative")

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hdlr.perception.appearance import TRAIN, UnseenAppearanceConfig, check_family, check_renderer
+
 
 @dataclass
 class CameraConfig:
@@ -171,7 +173,20 @@ class SceneConfig:
     clear_rgb: list[float] = field(default_factory=lambda: [0.8, 0.85, 0.9])
     # SceneGraph renderer name (the cameras' renderer_name must match).
     renderer_name: str = "vtk"
+    # Which Drake render engine that is: "vtk" (RenderEngineVtk, the default) or "gl"
+    # (RenderEngineGl; hdlr starts a virtual X display where none is set). Same cameras.
+    renderer: str = "vtk"
+    # Appearance family (docs/appearance.md): "train" (this room, its lights and the objects' own
+    # materials) or "unseen" (evaluation only: other lights, PBR aluminium slab, glossy peg, other
+    # textures, a cable and a plate in front of the slab), drawn per case from the scenario seed.
+    appearance: str = TRAIN
+    unseen_appearance: UnseenAppearanceConfig = field(default_factory=UnseenAppearanceConfig)
     # Textured posters and clutter boxes for the visual odometry to track.
     odometry_textures: OdometrySceneConfig = field(default_factory=OdometrySceneConfig)
+
+    def validate(self):
+        check_renderer(self.renderer, "scene.renderer")
+        check_family(self.appearance, "scene.appearance")
+        self.unseen_appearance.validate()
 
 

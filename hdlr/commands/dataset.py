@@ -3,6 +3,7 @@
 import argparse
 import sys
 
+from hdlr.perception.appearance import APPEARANCE_FAMILIES, RENDERERS
 from hdlr.perception.sensor_model import SENSOR_PRESETS, SensorModelConfig, sensor_preset
 
 
@@ -39,6 +40,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--label-intrinsics", choices=("calibrated", "true"), default="calibrated",
                         help="cam_K of the annotations: each image's calibrated K (default; the true poses then "
                              "carry the calibration residual, as in the loop) or the true K (docs/dataset.md)")
+    parser.add_argument("--appearance", choices=APPEARANCE_FAMILIES, default="train",
+                        help="appearance family (docs/appearance.md): train (default) or unseen (other lights, "
+                             "PBR aluminium slab, glossy peg, other textures, occluders; evaluation splits only)")
+    parser.add_argument("--renderer", choices=RENDERERS, default="vtk",
+                        help="Drake render engine: vtk (RenderEngineVtk, default) or gl (RenderEngineGl; a "
+                             "virtual X display is started where DISPLAY is unset)")
     parser.set_defaults(func=run)
     return parser
 
@@ -49,7 +56,8 @@ def run(args) -> int:
 
     config = DatasetConfig(images=args.images, seed=args.seed, width=args.width, height=args.height,
                            images_per_chunk=args.images_per_chunk, sensing=args.sensing,
-                           label_intrinsics=args.label_intrinsics)
+                           label_intrinsics=args.label_intrinsics, appearance=args.appearance,
+                           renderer=args.renderer)
     if args.sensor_config is not None:
         from pydrake.common.yaml import yaml_load_typed
 
@@ -64,7 +72,8 @@ def run(args) -> int:
     print(
         f"dataset: {args.out}: {report.chunks_total} chunks, {len(report.chunks_kept)} kept, "
         f"{len(report.chunks_rendered)} rendered ({rendered} images in {report.seconds:.1f} s, sensing "
-        f"{config.sensing}{' + ' + args.sensor_config if args.sensor_config else ''}), "
+        f"{config.sensing}{' + ' + args.sensor_config if args.sensor_config else ''}, appearance "
+        f"{config.appearance}, renderer {config.renderer}), "
         f"{len(report.chunks_retried)} retried, {len(report.chunks_failed)} failed"
     )
     if report.chunks_failed:

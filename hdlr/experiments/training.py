@@ -45,6 +45,7 @@ def train_network(network: str, datasets, out, config: TrainingConfig, object_na
     for folder in datasets:
         if not folder.is_dir():
             raise FileNotFoundError(f"train: dataset folder {folder} does not exist (make one with `hdlr dataset`)")
+        refuse_unseen_appearance(folder)
     if init and resume:
         raise ValueError("train: --init and --resume exclude each other")
     out = Path(out)
@@ -66,6 +67,16 @@ def train_network(network: str, datasets, out, config: TrainingConfig, object_na
         else:
             setup = _pose_setup(datasets, out, object_name, bits, config, log)
         return _train(setup, out, name, config, resume, init, log)
+
+
+def refuse_unseen_appearance(folder: Path) -> None:
+    """The unseen appearance family is for evaluation only (docs/appearance.md): a dataset rendered
+    in it (its dataset_config.json says so) is refused as training data."""
+    record = Path(folder) / "dataset_config.json"
+    appearance = json.loads(record.read_text()).get("appearance", "train") if record.is_file() else "train"
+    if appearance != "train":
+        raise ValueError(f"train: {folder} was rendered in the {appearance!r} appearance family, which is for "
+                         f"evaluation only; train on datasets of the 'train' family")
 
 
 def _detector_setup(datasets, out, config, log) -> _Setup:

@@ -55,6 +55,16 @@ def test_evaluate_writes_bop_csv_and_metrics(trained, tiny_dataset, tmp_path):
         assert m["targets"] == 2 and {"mssd_recall", "mspd_recall", "detection_ap50", "time_per_image_s"} <= set(m)
 
 
+def test_evaluate_no_rgb_refine_scores_raw_pnp(trained, tiny_dataset, tmp_path):
+    # The networks' PnP poses as they are (issue 12's raw-PnP stage): no pose goes through the edge refinement.
+    out = tmp_path / "pnp"
+    assert main(["evaluate", "--dataset", str(tiny_dataset), "--out", str(out), "--weights", str(trained),
+                 "--max-images", "2", "--no-rgb-refine", "--threads", "1"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["rgb_refine"] is False and metrics["depth_refine"] is False
+    assert all(metrics["objects"][name]["edge_refined"] == 0 for name in ("peg", "slab"))
+
+
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
     assert main(["train", "pose", "--dataset", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     assert "--object" in capsys.readouterr().err

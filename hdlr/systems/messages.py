@@ -173,3 +173,16 @@ class MotionCalibration(_Immutable):
     @property
     def calibrated(self) -> bool:
         return self.result is not None
+
+
+# --------------------------------------------------------------------------- tracking
+
+@dataclasses.dataclass(frozen=True)
+class TrackedEstimate(ObjectEstimate):
+    """An ObjectEstimate of the PoseTracker (its EstimateSet's source is "tracker"): `score` is the
+    contour support of the latest frame. While `coasting` the pose is the last confirmed one, held
+    (still valid; `note` says why); a lost or uninitialised track has no pose and a reason."""
+
+    status: str = "uninitialised"  # uninitialised, tracking, coasting, lost
+    coasting: bool = False
+    reinitializations: int = 0  # network poses taken since the start

@@ -75,7 +75,8 @@ def test_checker_and_filter_follow_each_publication():
     published = estimator.publication_offset_s
     assert published == pytest.approx(0.006)
     checker = builder.AddSystem(ConsistencyChecker(
-        ConsistencyConfig(), RigidTransform([0.0, 0.15, 0.45]), 1, 2, period, published + step))
+        # one look is enough to anchor the slab here: every image must reach the filter
+        ConsistencyConfig(target_confirmations=1), RigidTransform([0.0, 0.15, 0.45]), 1, 2, period, published + step))
     gma = builder.AddSystem(GmaFilter((1, 2), GmaConfig(weight=1.0), period, published + 2 * step))
     builder.Connect(estimator.estimates_output, checker.estimates_input)
     builder.Connect(checker.estimates_output, gma.estimates_input)

@@ -108,7 +108,8 @@ def test_full_sequence_converges_and_holds():
                          if dict(status.phase_start)["calibration"] < t
                          <= dict(status.phase_end)["calibration"]]
     assert len(calibration_goals) > 2 * 10
-    assert status.count("position") == 1
+    # one command stands off (sequencer.approach_standoff) until the tip is over the hole, one approaches
+    assert status.count("position") == 2
     assert status.orientation_error_deg < 0.25
     X_CO2 = world.X_BT.inverse() @ world.X_BO2
     tip = (X_CO2 @ X_O2HK).inverse() @ X_CO1.translation()

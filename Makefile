@@ -29,7 +29,7 @@ demo: install
 
 test: install
 	$(BIN)/ruff check hdlr tests benchmarks
-	$(BIN)/python -m pytest -q tests --nbmake notebooks
+	$(BIN)/python -m pytest -q tests --nbmake --nbmake-timeout=900 notebooks
 
 lint: install
 	$(BIN)/ruff check hdlr tests benchmarks

@@ -93,23 +93,26 @@ def test_publication_offset_is_the_latency_within_a_period(latency, offset):
     assert dut.publication_offset_s == pytest.approx(offset, abs=1e-12)
 
 
+class _Recording:
+    """An estimator that takes priors, records them and returns a fixed result."""
+
+    label, needs_truth, supports_priors = "recording", False, True
+
+    def __init__(self, result):
+        self.priors, self.result = [], result
+
+    def estimate(self, rgb, depth, priors=None):
+        self.priors.append(priors)
+        return dict(self.result)
+
+
 def test_a_still_target_gets_its_filtered_pose_carried_by_the_kinematics_as_a_prior():
     from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
     from hdlr.systems.messages import EstimateSet, ObjectEstimate
     from hdlr.systems.pose_estimator import PoseEstimator
 
-    class Recording:
-        label, needs_truth, supports_priors = "recording", False, True
-
-        def __init__(self):
-            self.priors = []
-
-        def estimate(self, rgb, depth, priors=None):
-            self.priors.append(priors)
-            return {2: (RigidTransform([0, 0, 1.0]), 1.0, "")}
-
-    estimator = Recording()
+    estimator = _Recording({2: (RigidTransform([0, 0, 1.0]), 1.0, "")})
     system = PoseEstimator(estimator, [2], 0.3, 0.0, predicted_ids=(2,))
     context = system.CreateDefaultContext()
     system.color_image_input.FixValue(context, ImageRgba8U(4, 4))
@@ -136,17 +139,7 @@ def test_an_object_riding_with_the_camera_gets_its_filtered_pose_as_it_is():
     from hdlr.systems.messages import EstimateSet, ObjectEstimate
     from hdlr.systems.pose_estimator import PoseEstimator
 
-    class Recording:
-        label, needs_truth, supports_priors = "recording", False, True
-
-        def __init__(self):
-            self.priors = []
-
-        def estimate(self, rgb, depth, priors=None):
-            self.priors.append(priors)
-            return {1: (None, 0.0, "not detected")}
-
-    estimator = Recording()
+    estimator = _Recording({1: (None, 0.0, "not detected")})
     system = PoseEstimator(estimator, [1], 0.3, 0.0, held_ids=(1,))
     context = system.CreateDefaultContext()
     system.color_image_input.FixValue(context, ImageRgba8U(4, 4))

@@ -17,13 +17,21 @@ from pydrake.math import RigidTransform
 from hdlr import alignment
 from hdlr.calibration.path import CalibrationPathExecutor
 from hdlr.kinematics import rotation_angle
+from hdlr.servo import ServoConfig, ServoState
 
 
 # A scenario section, read by yaml_load_typed: its field types must stay real types here (no
 # `from __future__ import annotations` in this module).
 @dataclasses.dataclass
 class SequencerConfig:
-    """The look-then-move task sequencer."""
+    """The task sequencer: look-then-move (the paper's method) or continuous visual servoing."""
+
+    # "look_then_move" (the paper: each command waits for the crane to settle and for
+    # samples_per_look filtered estimates) or "servo" (orientation and position servoed on the
+    # pose tracker every frame, hdlr.servo_task; the calibration path between them as here).
+    mode: str = "look_then_move"
+    # The servo mode's settings; the tolerances, limits and timeouts below apply to both modes.
+    servo: ServoConfig = dataclasses.field(default_factory=ServoConfig)
 
     # Hole k of the slab (index into hole_frames()); the largest (8 mm radial clearance).
     hole_index: int = 3
@@ -101,6 +109,7 @@ class SequencerState:
     goal: GoalCommand
     look: Look
     path: object  # CalibrationPathStatus: the calibration path's executor
+    servo: ServoState = ServoState()  # the servo mode's memory (unused by look-then-move)
 
 
 def _add(pairs: tuple, key, value) -> tuple:

@@ -25,7 +25,7 @@ LAYERS = {
     "hdlr.models": 0, "hdlr._kernels": 0,
     "hdlr.kinematics": 1, "hdlr.trajectories": 1, "hdlr.alignment": 1, "hdlr.consistency": 1,
     "hdlr.gma": 1, "hdlr.sequencing": 1, "hdlr.calibration": 1, "hdlr.perception": 1,
-    "hdlr.faults": 1,
+    "hdlr.faults": 1, "hdlr.servo": 1, "hdlr.servo_task": 1,
     "hdlr.scenario": 2,
     "hdlr.systems": 3,
     "hdlr.diagrams": 4,

@@ -31,7 +31,9 @@ from hdlr.systems.consistency_checker import ConsistencyChecker
 from hdlr.systems.gma_filter import GmaFilter
 from hdlr.systems.oracle_odometry_calibrator import OracleOdometryCalibrator
 from hdlr.systems.pose_estimator import NetworkEstimator, OracleEstimator, OracleTruth, PoseEstimator
+from hdlr.systems.pose_tracker import PoseTracker
 from hdlr.systems.task_sequencer import TaskSequencer
+from hdlr.systems.visual_servo import VisualServo
 
 
 @dataclasses.dataclass
@@ -50,6 +52,7 @@ class Pipeline:
     X_CO1_nominal: RigidTransform
     scenario: Scenario
     faults: FaultSystems | None = None  # the injected faults (hdlr.diagrams.faults)
+    tracker: PoseTracker | None = None  # sequencer.mode servo: the PoseTracker the servo reads
 
 
 def make_estimator(scenario: Scenario, vision: VisionStation):
@@ -182,10 +185,26 @@ def add_pipeline(builder: DiagramBuilder, scenario: Scenario, meshcat=None, esti
     k = scenario.sequencer.hole_index
     if not 0 <= k < len(holes):
         raise ValueError(f"sequencer.hole_index {k} out of range: the slab has {len(holes)} holes")
-    sequencer = builder.AddNamedSystem("task_sequencer", TaskSequencer(
+    mode = scenario.sequencer.mode
+    if mode not in ("look_then_move", "servo"):
+        raise ValueError(f"sequencer.mode must be look_then_move or servo, got {mode!r}")
+    Sequencer = VisualServo if mode == "servo" else TaskSequencer
+    sequencer = builder.AddNamedSystem("task_sequencer", Sequencer(
         scenario.sequencer, holes[k], PEG_OBJ_ID, SLAB_OBJ_ID, scenario.calibration.path,
         scenario.calibration.execution))
-    builder.Connect(gma.estimates_output, sequencer.estimates_input)
+    tracker = None
+    if mode == "servo":
+        # The servo reads the tracker every frame; the tracker is (re-)initialised from the
+        # consistency-checked network estimates.
+        tracker = builder.AddNamedSystem("pose_tracker", PoseTracker(
+            vision.pose_stream.K, ids, perception.tracker, scenario.sequencer.servo.period_s,
+            perception.tracker_reinit_period_s))
+        builder.Connect(vision.pose_stream.color_output, tracker.color_image_input)
+        builder.Connect(checker.estimates_output, tracker.initial_estimates_input)
+        builder.Connect(tracker.estimates_output, sequencer.estimates_input)
+        builder.Connect(sequencer.tracking_output, tracker.enabled_input)
+    else:
+        builder.Connect(gma.estimates_output, sequencer.estimates_input)
     builder.Connect(control.forward_kinematics.X_BT_output, sequencer.X_BT_measured_input)
     builder.Connect(control.trajectory.goal_status_output, sequencer.goal_status_input)
     builder.Connect(sequencer.X_BT_ref_output, control.trajectory.X_BT_ref_input)
@@ -193,7 +212,7 @@ def add_pipeline(builder: DiagramBuilder, scenario: Scenario, meshcat=None, esti
     calibrator, calibration = add_calibrator(builder, vision, sequencer, scenario)
     builder.Connect(calibration, sequencer.calibration_input)
     pipeline = Pipeline(vision, estimator, pose_estimator, checker, gma, sequencer, calibrator,
-                        calibration, holes[k], X_CO1_nominal, scenario)
+                        calibration, holes[k], X_CO1_nominal, scenario, tracker=tracker)
     pipeline.faults = add_faults(builder, scenario, pipeline)
     return pipeline
 

@@ -33,6 +33,8 @@ COLUMNS = [
     ("true axis [deg]", "true_orientation_error_deg", None),
     # The calibrated camera rotation against the kinematic one with the true mount (issue 11).
     ("cal rot [deg]", "table2_calibration.camera_rotation_error_deg", None),
+    # Simulated time until the task converged (issue 13: look-then-move against servo).
+    ("task time [s]", "task_time_s", None),
 ]
 # Frame-to-frame jitter of the Table 3 error, shown beside T3 when the summaries hold it.
 JITTER_COLUMNS = [(f"T3 jitter {axis} [mm]", "t3_jitter_mm", i) for i, axis in enumerate("XYZ")]

@@ -72,6 +72,15 @@ def world_tolerance_summary(scene, hole_index: int) -> dict:
             "peg_length_delta_mm": 1e3 * deviation.peg_length_delta}
 
 
+def tool_sway_mm(logs: RunLogs, since, X_WO2, X_O2Hk) -> float | None:
+    """Largest peak-to-peak (mm) of the true tip in the hole frame from `since` (s) on; None without."""
+    if since is None:
+        return None
+    X_WHk_inv = (X_WO2 @ X_O2Hk).inverse()
+    tips = np.array([X_WHk_inv @ X.translation() for t, X in zip(logs.t, logs.X_WO1_true) if t >= since])
+    return float(1e3 * np.ptp(tips, axis=0).max()) if len(tips) > 1 else None
+
+
 def rejected_estimates(logs: RunLogs) -> int:
     """How many per-object estimates the consistency checker rejected."""
     return sum(1 for _, _, reasons in logs.raw.values() for r in reasons
@@ -159,6 +168,14 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
         "depth_offset_mm": 1e3 * depth_offset,
         "slab_p_WO2": list(scenario.scene.objects.p_WO2),
         "initial_joint_angles_deg": list(scenario.crane.initial_joint_angles_deg),
+        # The task sequencer's mode, and the simulated time from the start until the task
+        # converged (the position phase's end; None when it did not converge).
+        "mode": scenario.sequencer.mode,
+        "task_time_s": float(ends["position"]) if status.converged and "position" in ends else None,
+        # The tool's sway once the task converged: the largest peak-to-peak of the true peg tip's
+        # position in the hole frame (x, y, along the normal) over the final hold (mm).
+        "tool_oscillation_after_convergence_mm": tool_sway_mm(
+            logs, ends["position"] if status.converged and "position" in ends else None, X_WO2, X_O2Hk_true),
         "phase": status.phase,
         "reason": status.reason,
         "converged": status.converged,

@@ -13,8 +13,6 @@ network estimator) replaces the tracked pose; the *published* pose then moves to
 `max_step_mm` / `max_step_deg` per frame, so the output never jumps.
 """
 
-from __future__ import annotations
-
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -35,6 +33,8 @@ def _tracking_edge_config() -> EdgeRefinementConfig:
                                 max_samples=160, max_translation_mm=60.0, max_rotation_deg=10.0)
 
 
+# A scenario section (perception.tracker), read by yaml_load_typed: field types stay real types
+# here (no `from __future__ import annotations` in this module).
 @dataclass
 class PoseTrackerConfig:
     """Settings of the pose tracker (pixels of the full-resolution image unless said otherwise)."""

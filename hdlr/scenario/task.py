@@ -8,6 +8,7 @@ from hdlr.calibration.config import CalibrationConfig
 from hdlr.calibration.path import CalibrationSequencerConfig
 from hdlr.perception.estimator import EstimatorConfig
 from hdlr.perception.odometry import VisualOdometryConfig
+from hdlr.perception.pose_tracker import PoseTrackerConfig
 from hdlr.perception.tool_mask import ToolMaskConfig
 
 
@@ -85,6 +86,12 @@ class PerceptionConfig:
     # fast control tests; labelled as such in every output).
     odometry: str = "visual"
     oracle: OracleNoiseConfig = dataclasses.field(default_factory=OracleNoiseConfig)
+    # The pose tracker of `sequencer.mode: servo` (hdlr/perception/pose_tracker.py, docs/tracking.md):
+    # contour tracking of both objects every servo period on the 1280x720 stream, re-initialised
+    # from the networks' consistency-checked estimates (a newer one is offered every
+    # tracker_reinit_period_s while tracking, and taken when its contour support is higher).
+    tracker: PoseTrackerConfig = dataclasses.field(default_factory=PoseTrackerConfig)
+    tracker_reinit_period_s: float = 2.0
 
 
 @dataclasses.dataclass

@@ -22,6 +22,8 @@ class _State:
     last_reinit: tuple  # time of the latest re-initialisation, per object
     reinitializations: tuple  # count per object
     estimates: EstimateSet
+    enabled_since: float = -math.inf  # when ``enabled`` last went high (-inf: always on)
+    paused: bool = False
 
     def __deepcopy__(self, memo):
         return self
@@ -36,6 +38,7 @@ class PoseTracker(LeafSystem):
         input_ports:
         - color_image
         - initial_estimates (optional)
+        - enabled (optional)
         output_ports:
         - estimates
 
@@ -44,6 +47,9 @@ class PoseTracker(LeafSystem):
     stamp) re-initialises an object that is not tracking, and is offered to a tracking one every
     ``reinit_period_s`` (taken when its edge support is higher). ``estimates`` is an EstimateSet of
     `TrackedEstimate` (source "tracker"): the rate-limited pose, its confidence and `coasting`.
+    While the optional ``enabled`` input is 0 the tracker renders nothing and its objects are
+    lost ("paused"); once it is 1 again, only network estimates of images taken since
+    re-initialise them (the camera may have moved far while paused).
     """
 
     def __init__(self, K: np.ndarray, obj_ids=(1, 2), config: PoseTrackerConfig = PoseTrackerConfig(),
@@ -56,6 +62,7 @@ class PoseTracker(LeafSystem):
         self.period_s = period
         self.color_image_input = self.DeclareAbstractInputPort("color_image", Value(ImageRgba8U()))
         self.initial_estimates_input = self.DeclareAbstractInputPort("initial_estimates", Value(EstimateSet()))
+        self.enabled_input = self.DeclareVectorInputPort("enabled", 1)
         n = len(self._obj_ids)
         initial = _State(tuple(TrackedPose(i) for i in self._obj_ids), (-math.inf,) * n, (-math.inf,) * n,
                          (0,) * n, EstimateSet(source="tracker"))
@@ -68,6 +75,18 @@ class PoseTracker(LeafSystem):
     def _update(self, context, state):
         current = context.get_abstract_state(int(self._state)).get_value()
         now = context.get_time()
+        enabled = not self.enabled_input.HasValue(context) or self.enabled_input.Eval(context)[0] > 0.5
+        if not enabled:
+            if not current.paused:
+                lost = tuple(dataclasses.replace(self._trackers[i].initial(), status="lost", reason="paused")
+                             for i in self._obj_ids)
+                estimates = EstimateSet(now, now, "tracker", tuple(
+                    _estimate(t, now, n) for t, n in zip(lost, current.reinitializations)))
+                state.get_mutable_abstract_state(int(self._state)).set_value(dataclasses.replace(
+                    current, tracks=lost, estimates=estimates, paused=True))
+            return
+        if current.paused:
+            current = dataclasses.replace(current, paused=False, enabled_since=now)
         image = self.color_image_input.Eval(context).data
         image = image[..., :3] if image.size else None
         tracks = dict(zip(self._obj_ids, current.tracks))
@@ -78,7 +97,7 @@ class PoseTracker(LeafSystem):
         for k, obj_id in enumerate(self._obj_ids):
             estimate = network.get(obj_id)
             track = tracks[obj_id]
-            if not estimate.valid or not estimate.stamp > offered[k]:
+            if not estimate.valid or not estimate.stamp > offered[k] or estimate.stamp < current.enabled_since:
                 continue
             due = track.status != "tracking" or now - last_reinit[k] >= self._reinit_period
             if not due or image is None:
@@ -98,7 +117,8 @@ class PoseTracker(LeafSystem):
         estimates = EstimateSet(now, now, "tracker", tuple(
             _estimate(tracks[i], now, counts[k]) for k, i in enumerate(self._obj_ids)))
         state.get_mutable_abstract_state(int(self._state)).set_value(_State(
-            tuple(tracks[i] for i in self._obj_ids), tuple(offered), tuple(last_reinit), tuple(counts), estimates))
+            tuple(tracks[i] for i in self._obj_ids), tuple(offered), tuple(last_reinit), tuple(counts), estimates,
+            current.enabled_since))
 
     def _calc_estimates(self, context, output):
         output.set_value(context.get_abstract_state(int(self._state)).get_value().estimates)

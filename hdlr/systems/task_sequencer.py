@@ -43,14 +43,16 @@ class TaskSequencer(LeafSystem):
     The logic is `hdlr.sequencing.LookThenMove`; its four parts (status, goal, look, path) are
     separate abstract states, each updated only when it changes. The path runs at this system's
     period, so its rests end on a ``period_s`` tick (in `hdlr calibrate`, on a 10 ms one).
+    `logic` (a LookThenMove class) and `period_s` let `VisualServo` run the servo mode in the same
+    system; its fifth part (servo) is unused here.
     """
 
     def __init__(self, config: SequencerConfig, X_O2Hk: RigidTransform, peg_id: int,
                  slab_id: int, path: CalibrationPathConfig,
-                 execution: CalibrationSequencerConfig):
+                 execution: CalibrationSequencerConfig, logic=LookThenMove, period_s: float | None = None):
         super().__init__()
-        self._logic = LookThenMove(config, X_O2Hk, peg_id, slab_id,
-                                   CalibrationPathExecutor(path, execution))
+        self._logic = logic(config, X_O2Hk, peg_id, slab_id, CalibrationPathExecutor(path, execution))
+        period_s = config.period_s if period_s is None else period_s
         self.estimates_input = self.DeclareAbstractInputPort("estimates", Value(EstimateSet()))
         self.X_BT_measured_input = self.DeclareAbstractInputPort(
             "X_BT_measured", Value(RigidTransform()))
@@ -62,10 +64,11 @@ class TaskSequencer(LeafSystem):
         self._goal = self.DeclareAbstractState(Value(initial.goal))
         self._look = self.DeclareAbstractState(Value(initial.look))
         self._path = self.DeclareAbstractState(Value(initial.path))
+        self._servo = self.DeclareAbstractState(Value(initial.servo))
         self._index = {"status": self._status, "goal": self._goal, "look": self._look,
-                       "path": self._path}
+                       "path": self._path, "servo": self._servo}
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(config.period_s, 0.0, self._update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
         self.X_BT_ref_output = self.DeclareAbstractOutputPort(
             "X_BT_ref", lambda: Value(RigidTransform()),
             lambda context, out: out.set_value(self._get(context, self._goal).X_BT_ref),
@@ -85,7 +88,7 @@ class TaskSequencer(LeafSystem):
 
     def _state(self, context) -> SequencerState:
         return SequencerState(*(self._get(context, index) for index in
-                                (self._status, self._goal, self._look, self._path)))
+                                (self._status, self._goal, self._look, self._path, self._servo)))
 
     def _write(self, state, changes: dict):
         for name, value in changes.items():

@@ -1,0 +1,53 @@
+"""Continuous pose-based visual servoing: the task sequencer's `servo` mode."""
+
+from __future__ import annotations
+
+from pydrake.math import RigidTransform
+
+from hdlr.calibration.path import CalibrationPathConfig, CalibrationSequencerConfig
+from hdlr.sequencing import SequencerConfig
+from hdlr.servo_task import ServoTask
+from hdlr.systems.task_sequencer import TaskSequencer
+
+
+class VisualServo(TaskSequencer):
+    """Servos the peg onto hole k on the tracker's poses every frame; then holds.
+
+    .. pydrake_system::
+
+        name: VisualServo
+        input_ports:
+        - estimates
+        - X_BT_measured
+        - goal_status
+        - calibration
+        output_ports:
+        - X_BT_ref
+        - status
+        - calibration_recording
+        - tracking
+
+    The ports are the TaskSequencer's, so it takes its place in the loop; ``estimates`` are the
+    PoseTracker's (`TrackedEstimate`s). Every ``sequencer.servo.period_s`` (the tracker's frame
+    period) the newest tracked frame of both objects gives a goal for the TCP from the encoders'
+    kinematics at the frame's image time (eq:rotdiff2 in the orientation phase, eq:psm4–psm6 with
+    the calibrated R_BC in the position phase, `hdlr.servo`); the goals are low-passed and the
+    reference streamed towards them, rate-limited, through the quintic / resolved-rate /
+    joint-control chain. A coasting, lost or low-confidence object holds the reference where it
+    is (``status.note`` says why) and, after ``look_timeout_s``, aborts. Between the phases the
+    calibration path runs as in look-then-move. ``tracking`` (1/0) asks for the tracker: off
+    along the calibration path, which needs no servo and moves the camera too far for the tracks
+    to be worth keeping, and once the task has ended. The logic is `hdlr.servo_task.ServoTask`.
+    """
+
+    def __init__(self, config: SequencerConfig, X_O2Hk: RigidTransform, peg_id: int,
+                 slab_id: int, path: CalibrationPathConfig,
+                 execution: CalibrationSequencerConfig):
+        super().__init__(config, X_O2Hk, peg_id, slab_id, path, execution, logic=ServoTask,
+                         period_s=config.servo.period_s)
+        self.tracking_output = self.DeclareVectorOutputPort(
+            "tracking", 1, self._calc_tracking, {self.abstract_state_ticket(self._status)})
+
+    def _calc_tracking(self, context, output):
+        status = self._get(context, self._status)
+        output.SetAtIndex(0, 0.0 if status.finished or status.step == "path" else 1.0)

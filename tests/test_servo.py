@@ -1,0 +1,196 @@
+"""The servo law (hdlr.servo) against its equations, and the servo mode's logic (ServoTask) with
+made-up tracked frames: no simulator."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+
+from hdlr import alignment, servo
+from hdlr.calibration.path import CalibrationPathConfig, CalibrationPathExecutor, CalibrationSequencerConfig
+from hdlr.kinematics import rotation_angle
+from hdlr.sequencing import GoalCommand, Look, SequencerConfig, SequencerState
+from hdlr.servo_task import ServoTask
+from hdlr.systems.messages import CalibrationPathStatus, EstimateSet, GoalStatus, SequencerStatus, TrackedEstimate
+
+X_BT = RigidTransform(RollPitchYaw(np.radians([-90, 0, -90])), [4.5, 0.0, 1.5])
+X_O2HK = RigidTransform([0.09, 0.07, 0.0])
+X_CO1 = RigidTransform(RollPitchYaw(np.radians([1.0, -2.0, 0.0])), [0.0, 0.1, 0.5])
+# The slab fixed in the base, seen from X_BT at the start (the camera is the tool frame here).
+X_BO2 = X_BT @ RigidTransform(RollPitchYaw(np.radians([3.0, 2.0, 10.0])), [0.05, -0.02, 1.0])
+
+
+def _seen(X_BC):
+    return X_BC.inverse() @ X_BO2
+
+
+def _moving(t, turning=True):
+    """A rigid crane's TCP sweeping and (unless not `turning`: the position phase holds the
+    orientation) turning; the camera rides on it."""
+    w = 1.0 if turning else 0.0
+    return X_BT @ RigidTransform(RollPitchYaw([0.0, 0.02 * w * t, 0.01 * w * t]), [0.03 * t, -0.02 * t, 0.01 * t])
+
+
+def test_the_orientation_goal_is_eq_rotdiff2_and_aligns_the_peg_axis():
+    goal = servo.orientation_goal(X_BT, X_CO1, _seen(X_BT), X_BT.translation())
+    R_delta = alignment.symmetric_rotation_difference(X_CO1.rotation(), _seen(X_BT).rotation())
+    np.testing.assert_allclose(goal.rotation().matrix(),
+                               alignment.orientation_reference(X_BT, R_delta).rotation().matrix(), atol=1e-12)
+    np.testing.assert_allclose(goal.translation(), X_BT.translation())
+    # Moved there, the rigidly held peg's axis is the hole normal.
+    peg_axis_B = (goal @ X_CO1).rotation().matrix()[:, 2]
+    np.testing.assert_allclose(peg_axis_B, X_BO2.rotation().matrix()[:, 2], atol=1e-12)
+
+
+def test_the_position_goal_is_eq_psm4_to_psm6_and_puts_the_tip_in_front_of_the_hole():
+    R_BC = X_BT.rotation()  # exact calibration; the camera is the tool frame
+    goal = servo.position_goal(X_BT, X_CO1, _seen(X_BT), X_O2HK, 0.01, R_BC, X_BT.rotation())
+    p_C = alignment.position_error_C(X_CO1, _seen(X_BT), X_O2HK, 0.01)
+    np.testing.assert_allclose(goal.translation(), X_BT.translation() + R_BC.matrix() @ p_C)
+    np.testing.assert_array_equal(goal.rotation().matrix(), X_BT.rotation().matrix())
+    tip = (goal @ X_CO1).translation()
+    X_BHk = X_BO2 @ X_O2HK
+    np.testing.assert_allclose(X_BHk.inverse() @ tip, [0.0, 0.0, -0.01], atol=1e-12)
+
+
+@pytest.mark.parametrize("phase", ["orientation", "position"])
+def test_goals_from_the_kinematics_at_the_image_time_do_not_depend_on_latency(phase):
+    """For a rigid crane every frame asks for the same goal (for orientation: the same peg axis;
+    the twist about it is left free), however the crane moved since the image; taking the
+    encoders' pose at the time of use instead (no compensation) does not."""
+    def goal(X_image):
+        X_CO2 = _seen(X_image)
+        if phase == "orientation":
+            return servo.orientation_goal(X_image, X_CO1, X_CO2, X_BT.translation())
+        return servo.position_goal(X_image, X_CO1, X_CO2, X_O2HK, 0.01, X_image.rotation(), X_BT.rotation())
+
+    turning = phase == "orientation"
+    history = tuple((t, _moving(t, turning)) for t in np.arange(0.0, 1.0, 1 / 30))
+    reference = goal(_moving(0.0, turning))
+    for t_image in (0.2, 0.5, 0.77):
+        X_image = servo.pose_at(history, t_image)  # interpolated between samples
+        compensated = goal(X_image)
+        assert np.linalg.norm(compensated.translation() - reference.translation()) < 2e-5
+        assert _peg_axis_angle(compensated, reference) < 2e-5
+    # Frame of 0.5 s used 0.3 s later with the later pose: off by the motion in between.
+    X_CO2, X_late = _seen(_moving(0.5, turning)), _moving(0.8, turning)
+    late = (servo.position_goal(X_late, X_CO1, X_CO2, X_O2HK, 0.01, X_late.rotation(), X_BT.rotation())
+            if phase == "position" else servo.orientation_goal(X_late, X_CO1, X_CO2, X_BT.translation()))
+    off = (np.linalg.norm(late.translation() - reference.translation()) if phase == "position"
+           else _peg_axis_angle(late, reference))
+    assert off > 1e-3
+
+
+def _peg_axis_angle(X_a, X_b):
+    a, b = ((X @ X_CO1).rotation().matrix()[:, 2] for X in (X_a, X_b))
+    return math.acos(min(1.0, float(a @ b)))
+
+
+def test_pose_at_interpolates_and_refuses_outside_the_history():
+    history = ((0.0, RigidTransform([0.0, 0.0, 0.0])), (0.1, RigidTransform(RotationMatrix.MakeZRotation(0.2),
+                                                                               [1.0, 0.0, 0.0])))
+    X = servo.pose_at(history, 0.025)
+    np.testing.assert_allclose(X.translation(), [0.25, 0.0, 0.0])
+    assert math.isclose(rotation_angle(RotationMatrix(), X.rotation()), 0.05, abs_tol=1e-12)
+    assert servo.pose_at(history, 0.1).IsExactlyEqualTo(history[1][1])
+    assert servo.pose_at(history, 0.2) is None and servo.pose_at((), 0.0) is None
+
+
+def test_the_filter_is_first_order_and_the_step_is_rate_limited():
+    start, target = RigidTransform(), RigidTransform(RotationMatrix.MakeXRotation(0.1), [0.1, 0.0, 0.0])
+    assert servo.filter_goal(None, target, 0.1, 0.6) is target
+    g = start
+    for _ in range(9):
+        g = servo.filter_goal(g, target, 1 / 30, 0.6)
+    u = 1.0 - math.exp(-9 / 30 / 0.6)
+    np.testing.assert_allclose(g.translation(), [0.1 * u, 0.0, 0.0], atol=1e-12)
+    assert math.isclose(rotation_angle(RotationMatrix(), g.rotation()), 0.1 * u, abs_tol=1e-9)
+    step = servo.step_towards(start, target, 0.004, 0.25)
+    assert math.isclose(np.linalg.norm(step.translation()), 0.004)
+    assert math.isclose(math.degrees(rotation_angle(RotationMatrix(), step.rotation())), 0.25, abs_tol=1e-9)
+    near = RigidTransform([0.0001, 0.0, 0.0])
+    assert servo.step_towards(start, near, 0.004, 0.25).IsNearlyEqualTo(near, 1e-15)
+    assert not servo.moved_beyond(start, near, 0.0003, 0.02) and servo.moved_beyond(None, near, 1.0, 1.0)
+
+
+# ---------------------------------------------------------------------------- ServoTask
+
+CONFIG = SequencerConfig(mode="servo", look_timeout_s=1.0)
+EXECUTION = CalibrationSequencerConfig(lead_time_s=0.2, settle_time_s=0.3, reference_period_s=0.1)
+DT = CONFIG.servo.period_s
+
+
+def _task():
+    return ServoTask(CONFIG, X_O2HK, 1, 2, CalibrationPathExecutor(
+        CalibrationPathConfig(segment_durations=[1.0, 1.0]), EXECUTION))
+
+
+def _apply(state, changes):
+    return dataclasses.replace(state, **changes)
+
+
+def _servoing(task):
+    """A task in the orientation servo: the initial hold accepted and arrived."""
+    default = SequencerState(SequencerStatus(), GoalCommand(RigidTransform()), Look(), CalibrationPathStatus())
+    state = _apply(default, task.initialize(default, 0.0, X_BT))
+    arrived = GoalStatus(accepted=1, goal_time=0.0, arrival_time=0.0)
+    for t in (DT, 2 * DT, 3 * DT):
+        state = _apply(state, task.step(state, t, EstimateSet(), X_BT, arrived, None))
+    assert state.status.step == "servo" and state.status.count("orientation") == 1
+    return state, arrived
+
+
+def _frame(stamp, X_CO2, status="tracking", score=0.9):
+    coasting = status == "coasting"
+    return EstimateSet(stamp, stamp, "tracker", (
+        TrackedEstimate(1, X_CO1, score, "coasting: test" if coasting else "", stamp, 10, status=status,
+                        coasting=coasting),
+        TrackedEstimate(2, X_CO2, score, "", stamp, 10, status="tracking")))
+
+
+def test_the_servo_streams_small_steps_towards_the_goal_and_holds_on_a_coasting_track():
+    task = _task()
+    state, arrived = _servoing(task)
+    t = state.servo.history[-1][0]
+    refs = [state.goal.X_BT_ref]
+    for _ in range(20):
+        t += DT
+        state = _apply(state, task.step(state, t, _frame(t - DT, _seen(X_BT)), X_BT, arrived, None))
+        refs.append(state.goal.X_BT_ref)
+    steps = [math.degrees(rotation_angle(a.rotation(), b.rotation())) for a, b in zip(refs, refs[1:])]
+    assert max(steps) <= CONFIG.servo.max_step_deg + 1e-9 and sum(steps) > 1.0
+    assert all(np.allclose(r.translation(), X_BT.translation()) for r in refs)  # orientation: held
+    # A coasting peg: the reference stays where it is, the note says why, and it times out.
+    held = state.goal.X_BT_ref
+    for _ in range(5):
+        t += DT
+        state = _apply(state, task.step(state, t, _frame(t - DT, _seen(X_BT), "coasting"), X_BT, arrived, None))
+        assert state.goal.X_BT_ref is held and "coasting" in state.status.note
+    t += CONFIG.look_timeout_s
+    state = _apply(state, task.step(state, t, _frame(t - DT, _seen(X_BT), "coasting"), X_BT, arrived, None))
+    assert state.status.phase == "aborted" and "vision lost" in state.status.reason
+
+
+def test_the_orientation_servo_converges_into_the_calibration_path():
+    task = _task()
+    state, arrived = _servoing(task)
+    t = state.servo.history[-1][0]
+    X_CO2 = RigidTransform(X_CO1.rotation(), [0.05, 0.0, 1.0])  # already aligned
+    while state.status.phase == "orientation" and t < 3.0:
+        t += DT
+        state = _apply(state, task.step(state, t, _frame(t - DT, X_CO2), X_BT, arrived, None))
+    assert state.status.phase == "calibration" and state.status.step == "path"
+    assert t - 3 * DT >= CONFIG.servo.converge_hold_s - 1e-9
+    assert state.status.orientation_error_deg < CONFIG.orientation_tolerance_deg
+
+
+def test_a_goal_straying_beyond_one_commands_limits_is_refused():
+    task = _task()
+    state, arrived = _servoing(task)
+    t = state.servo.history[-1][0] + DT
+    far = RigidTransform(RollPitchYaw(np.radians([0.0, 60.0, 0.0])), [0.0, 0.0, 1.0])
+    state = _apply(state, task.step(state, t, _frame(t - DT, far), X_BT, arrived, None))
+    assert state.status.phase == "aborted" and "unsafe command refused" in state.status.reason
+    assert state.status.unsafe_refused == 1

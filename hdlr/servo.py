@@ -59,6 +59,12 @@ class ServoConfig:
     # under `orientation_accept_deg`, position ends "not converged".
     orientation_max_s: float = 20.0
     position_max_s: float = 30.0
+    # The two-stage approach of look-then-move (sequencer.approach_standoff) with a shorter
+    # standoff (m): a servo re-measures the depth every frame on the way in, so the depth error of
+    # the first (far) view does not persist as it does in a look-then-move command; the standoff
+    # still keeps the tip that much further back until the lateral error is under
+    # sequencer.approach_lateral_tolerance.
+    approach_standoff: float = 0.015
     # The encoders' poses kept for latency compensation (s).
     history_s: float = 1.0
 

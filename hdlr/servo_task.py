@@ -105,8 +105,8 @@ class ServoTask(LookThenMove):
             return servo.orientation_goal(X_image, X_CO1, X_CO2, s.servo.sent.translation())
         offset = c.depth_offset
         lateral = float(np.hypot(*s.status.position_error_Hk[:2]))
-        if c.approach_standoff > 0 and not lateral <= c.approach_lateral_tolerance:
-            offset += c.approach_standoff  # not yet over the hole (nan: first frame): stop short
+        if c.servo.approach_standoff > 0 and not lateral <= c.approach_lateral_tolerance:
+            offset += c.servo.approach_standoff  # not yet over the hole (nan: first frame): stop short
         return servo.position_goal(X_image, X_CO1, X_CO2, self.X_O2Hk, offset,
                                    s.status.calibration.R_BC, s.servo.sent.rotation())
 

@@ -36,8 +36,9 @@ class VisualServo(TaskSequencer):
     joint-control chain. A coasting, lost or low-confidence object holds the reference where it
     is (``status.note`` says why) and, after ``look_timeout_s``, aborts. Between the phases the
     calibration path runs as in look-then-move. ``tracking`` (1/0) asks for the tracker: off
-    along the calibration path, which needs no servo and moves the camera too far for the tracks
-    to be worth keeping, and once the task has ended. The logic is `hdlr.servo_task.ServoTask`.
+    along the calibration path (until its last segment's streamed profile has ended), which needs
+    no servo and moves the camera too far for the tracks to be worth keeping, and once the task
+    has ended. The logic is `hdlr.servo_task.ServoTask`.
     """
 
     def __init__(self, config: SequencerConfig, X_O2Hk: RigidTransform, peg_id: int,
@@ -45,9 +46,20 @@ class VisualServo(TaskSequencer):
                  execution: CalibrationSequencerConfig):
         super().__init__(config, X_O2Hk, peg_id, slab_id, path, execution, logic=ServoTask,
                          period_s=config.servo.period_s)
+        self._last_segment_s = float(path.segment_durations[-1])
         self.tracking_output = self.DeclareVectorOutputPort(
-            "tracking", 1, self._calc_tracking, {self.abstract_state_ticket(self._status)})
+            "tracking", 1, self._calc_tracking,
+            {self.abstract_state_ticket(self._status), self.abstract_state_ticket(self._path), self.time_ticket()})
 
     def _calc_tracking(self, context, output):
-        status = self._get(context, self._status)
-        output.SetAtIndex(0, 0.0 if status.finished or status.step == "path" else 1.0)
+        status, path = self._get(context, self._status), self._get(context, self._path)
+        on = not status.finished and (status.step != "path" or _arriving(path, context.get_time(),
+                                                                          self._last_segment_s))
+        output.SetAtIndex(0, 1.0 if on else 0.0)
+
+
+def _arriving(path, t: float, last_segment_s: float) -> bool:
+    """Whether the calibration path is on its last segment and past its streamed profile (the crane
+    arriving, slowly: the tracker restarts here, so that it tracks again when the position servo
+    starts)."""
+    return path.waypoint_index == path.num_waypoints - 1 and t >= path.segment_start_time + last_segment_s

@@ -22,6 +22,7 @@ from pydrake.systems.sensors import CameraInfo, RgbdSensor
 from hdlr.perception.odometry import (
     RgbdOdometryAccumulator,
     VisualOdometryConfig,
+    filtered_depth,
     initial_odometry_state,
     odometry_step,
 )
@@ -153,6 +154,61 @@ def test_masked_odometry_follows_the_camera(rendered, backend):
     assert accumulator.num_failures == 0
     true_motion = np.linalg.norm(poses[0].inverse().multiply(poses[-1]).translation())
     assert true_motion > 0.04
+
+
+def test_feature_odometry_follows_the_camera(rendered):
+    """KLT corners of the keyframe, lifted with its depth, and PnP: the "features" backend."""
+    scene, poses, frames = rendered
+    config = VisualOdometryConfig(backend="features", keyframe_translation=0.05, keyframe_rotation_deg=5.0)
+    accumulator = RgbdOdometryAccumulator(scene.K, config, static_mask=frames[0][2] != 50)
+    drift, rotation_drift = _drift(accumulator, poses, frames, None)
+    # Measured: 0.9 mm / 0.03 deg over the 50 mm of 20 frames.
+    assert drift < 0.002 and rotation_drift < 0.1, (drift, rotation_drift)
+
+
+def _noisy(frames, seed=0):
+    """The frames with zero-mean axial depth noise growing with z^2 (realistic preset's model)."""
+    rng = np.random.default_rng(seed)
+    noisy = []
+    for color, depth, label in frames:
+        sigma = 0.0012 + 0.0019 * (depth - 0.4) ** 2
+        noise = rng.standard_normal(depth.shape).astype(np.float32) * sigma
+        noisy.append((color, np.where(depth > 0, depth + noise, 0).astype(np.float32), label))
+    return noisy
+
+
+def test_depth_filter_smooths_noise_and_keeps_edges():
+    height, width = 120, 160
+    truth = np.full((height, width), 2.0, np.float32)
+    truth[:, width // 2:] = 2.5  # a 0.5 m step
+    truth[:10, :10] = 0.0  # invalid
+    rng = np.random.default_rng(1)
+    noisy = np.where(truth > 0, truth + rng.normal(0.0, 0.01, truth.shape), 0).astype(np.float32)
+    config = VisualOdometryConfig(depth_filter="bilateral", depth_filter_px=9, depth_filter_range_m=0.03)
+    smoothed = filtered_depth(noisy, config)
+    inner = np.s_[20:-20, 10:width // 2 - 6]
+    assert np.std(smoothed[inner] - truth[inner]) < 0.3 * np.std(noisy[inner] - truth[inner])
+    # The step stays a step: 2 px beside it the depth is its own side's, not a blend.
+    assert np.all(np.abs(smoothed[20:-20, width // 2 - 2] - 2.0) < 0.01)
+    assert np.all(np.abs(smoothed[20:-20, width // 2 + 1] - 2.5) < 0.01)
+    assert np.all(smoothed[:10, :10] == 0.0)
+    assert filtered_depth(noisy, VisualOdometryConfig()) is noisy
+    with pytest.raises(ValueError, match="depth_filter"):
+        filtered_depth(noisy, VisualOdometryConfig(depth_filter="gaussian"))
+
+
+def test_filtered_icp_odometry_ignores_depth_noise(rendered):
+    """Against the path start, ICP on noisy depth is off by about a millimetre over 50 mm; with
+    the depth smoothed first it tracks as on clean depth (docs/sensing.md, calibration)."""
+    scene, poses, frames = rendered
+    mask = frames[0][2] != 50
+    noisy = _noisy(frames)[::2]
+    config = VisualOdometryConfig(backend="icp", keyframe_translation=0.5, keyframe_rotation_deg=20.0,
+                                  depth_filter="bilateral", depth_filter_px=9, depth_filter_range_m=0.03)
+    accumulator = RgbdOdometryAccumulator(scene.K, config, static_mask=mask)
+    drift, rotation_drift = _drift(accumulator, poses[::2], noisy, None)
+    # Measured: 0.33 mm / 0.008 deg, the same as on clean depth (unfiltered: 1.05 mm / 0.044 deg).
+    assert drift < 0.0006 and rotation_drift < 0.02, (drift, rotation_drift)
 
 
 def test_unmasked_tool_corrupts_odometry(rendered):

@@ -29,6 +29,11 @@ class VisualOdometryConfig:
     # A step moving more than this between two frames is rejected as a failure [m], [deg].
     max_translation_per_frame: float = 0.15
     max_rotation_per_frame_deg: float = 15.0
+    # Edge-preserving smoothing of each depth image before it is used: "none", "median" (a
+    # depth_filter_px median of the valid depths) or "bilateral" (range std depth_filter_range_m).
+    depth_filter: str = "none"
+    depth_filter_px: int = 5
+    depth_filter_range_m: float = 0.02
     # Fewest valid (finite, in range, unmasked) depth pixels for a frame to be used.
     min_valid_pixels: int = 2000
     # Gauss–Newton iterations per pyramid level, finest first (OpenCV backend).
@@ -57,6 +62,22 @@ class VisualOdometryConfig:
     icp_iterations: int = 30
     icp_tukey_m: float = 0.01
     icp_min_fitness: float = 0.3
+    # Backend "features" (hdlr/perception/feature_odometry.py): at most feature_count Shi-Tomasi
+    # corners of quality feature_quality, feature_min_distance_px apart; a corner's depth is the
+    # median of a (2 feature_depth_window_px + 1)^2 window whose interquartile range is within
+    # feature_depth_spread of it; pyramidal Lucas-Kanade window and levels, forward-backward
+    # tolerance [px]; PnP RANSAC threshold [px], iterations and the fewest inliers for a step.
+    feature_count: int = 600
+    feature_quality: float = 0.01
+    feature_min_distance_px: float = 10.0
+    feature_depth_window_px: int = 2
+    feature_depth_spread: float = 0.02
+    feature_window_px: int = 21
+    feature_pyramid_levels: int = 3
+    feature_backtrack_px: float = 0.5
+    feature_reprojection_px: float = 1.5
+    feature_ransac_iterations: int = 200
+    feature_min_inliers: int = 30
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,7 +156,25 @@ def prepare_rgbd_frame(color: np.ndarray, depth: np.ndarray, valid_mask: np.ndar
         return None, (f"only {np.count_nonzero(valid)} valid depth pixels "
                       f"(< {config.min_valid_pixels})")
     depth[~valid] = 0.0
+    depth = filtered_depth(depth, config)
     return RgbdFrame(rgb=rgb, gray=gray, depth=depth), ""
+
+
+def filtered_depth(depth: np.ndarray, config: VisualOdometryConfig) -> np.ndarray:
+    """`config.depth_filter` applied to a depth image (0 = invalid, kept invalid)."""
+    import cv2
+
+    if config.depth_filter == "none":
+        return depth
+    valid = depth > 0
+    if config.depth_filter == "median":
+        smoothed = cv2.medianBlur(depth, config.depth_filter_px)
+    elif config.depth_filter == "bilateral":
+        smoothed = cv2.bilateralFilter(depth, config.depth_filter_px, config.depth_filter_range_m,
+                                       config.depth_filter_px)
+    else:
+        raise ValueError(f"unknown depth_filter {config.depth_filter!r}; choose none, median or bilateral")
+    return np.where(valid & (smoothed > 0), smoothed, 0).astype(np.float32)
 
 
 # One configured cv2.Odometry per thread and settings: its first use builds the per-pixel
@@ -214,9 +253,17 @@ def _odometry_icp(src: RgbdFrame, dst: RgbdFrame, K: np.ndarray, config: VisualO
     return icp_odometry(src, dst, K, config, init)
 
 
-BACKENDS = {"opencv": _odometry_opencv, "open3d": _odometry_open3d, "icp": _odometry_icp}
+def _odometry_features(src: RgbdFrame, dst: RgbdFrame, K: np.ndarray, config: VisualOdometryConfig,
+                       init: np.ndarray | None = None) -> tuple[bool, np.ndarray]:
+    from hdlr.perception.feature_odometry import feature_odometry
+
+    return feature_odometry(src, dst, K, config, init)
+
+
+BACKENDS = {"opencv": _odometry_opencv, "open3d": _odometry_open3d, "icp": _odometry_icp,
+            "features": _odometry_features}
 # Backends that start from a predicted pose (the last tracked one) rather than the identity.
-GUIDED_BACKENDS = ("icp",)
+GUIDED_BACKENDS = ("icp", "features")
 
 
 def rgbd_odometry(reference: RgbdFrame, current: RgbdFrame, K: np.ndarray,

@@ -1,0 +1,203 @@
+"""Record the odometry stream of one simulated calibration, then replay odometry backends on it.
+
+`record` runs `hdlr calibrate`'s simulation once and keeps what the VisualOdometry system saw
+(colour, depth, capture time), the K and tool mask it used, the encoder TCP trajectory the
+calibrator recorded and, for the evaluation only, the true camera poses at each frame.
+`replay` runs odometry backends on a recording offline and reports, per backend, the drift, the
+trajectory's shape against the true camera path (per-segment length and direction) and the
+calibration's camera rotation error, the same quantity `hdlr calibrate` reports.
+
+    python benchmarks/calibration_odometry_replay.py record --seed 0 --out /tmp/rec0.npz
+    python benchmarks/calibration_odometry_replay.py replay /tmp/rec0.npz \
+        --variant '{backend: opencv}' --variant '{backend: features}' --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import time
+
+import numpy as np
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.math import RotationMatrix
+
+
+def record(seed: int, sensing: str, out: str, extra: list[str]) -> None:
+    from hdlr.experiments import calibration as experiment
+    from hdlr.experiments.loggers import pose_from_vector
+    from hdlr.scenario import load_scenario
+    from hdlr.systems import visual_odometry
+
+    frames = {"t": [], "color": [], "depth": []}
+    meta = {}
+    original = visual_odometry.VisualOdometry._update
+
+    def _update(self, context, state):
+        current = context.get_abstract_state(int(self._state)).get_value()
+        original(self, context, state)
+        after = state.get_mutable_abstract_state(int(self._state)).get_value()
+        if after.status.enabled and after.odometry.num_frames > 0 and after.odometry is not current.odometry:
+            frames["t"].append(context.get_time())
+            frames["color"].append(np.array(self.color_image_input.Eval(context).data[:, :, :3]))
+            frames["depth"].append(np.array(self.depth_image_32f_input.Eval(context).data[:, :, 0]))
+            meta["K"], meta["mask"], meta["clock_offset"] = self._K, self._valid_mask, self._clock_offset
+
+    visual_odometry.VisualOdometry._update = _update
+    scenario = load_scenario(None, data=[f"{{random_seed: {seed}}}", f"{{sensing: {{preset: {sensing}}}}}", *extra])
+    summary, run = experiment.run_calibration(scenario, progress=False)
+    visual_odometry.VisualOdometry._update = original
+    t = np.array(frames["t"])
+    X_BC_true = [pose_from_vector(run.X_BT_true[int(np.argmin(np.abs(run.log_times - tk)))]) @ run.X_TC_true
+                 for tk in t]
+    X_BT0_true, X_BT0_measured = experiment._truth_at(run, run.outcome.vo.times[0])
+    from hdlr.calibration.matching import kinematic_camera_pose
+    X_kin = kinematic_camera_pose(X_BT0_measured, X_BT0_true, X_BT0_true @ run.X_TC_true)
+    np.savez(out, t=t, color=np.array(frames["color"]), depth=np.array(frames["depth"]),
+             K=meta["K"], mask=meta["mask"], clock_offset=meta["clock_offset"],
+             X_BC_true=np.array([X.GetAsMatrix4() for X in X_BC_true]),
+             tcp_t=run.outcome.tcp.times, tcp_R=run.outcome.tcp.R, tcp_p=run.outcome.tcp.p,
+             R_BC_kinematic=X_kin.rotation().matrix(), summary=json.dumps(summary))
+    print(f"seed {seed}: {len(t)} frames, rot {summary.get('camera_rotation_error_deg')}")
+
+
+def _segments(times, tcp_t, tcp_p, count: int = 3):
+    """Frame indices (start, end) of the `count` longest rests (encoder speed under 5 mm/s), in
+    time order."""
+    v = np.linalg.norm(np.gradient(tcp_p, tcp_t, axis=0), axis=1)
+    moving = np.interp(times, tcp_t, (v > 5e-3).astype(float)) > 0.5
+    rests, k = [], 0
+    while k < len(moving):
+        if not moving[k]:
+            j = k
+            while j < len(moving) and not moving[j]:
+                j += 1
+            rests.append((k, j))
+            k = j
+        else:
+            k += 1
+    return sorted(sorted(rests, key=lambda r: r[0] - r[1])[:count])
+
+
+def shape_report(X_C0C_vo: np.ndarray, X_C0C_true: np.ndarray, rests) -> dict:
+    """Per segment (rest to rest): true length, VO/true length ratio, angle between directions."""
+    rows = []
+    for (a0, a1), (b0, b1) in zip(rests[:-1], rests[1:]):
+        d_true = X_C0C_true[b0:b1].mean(axis=0) - X_C0C_true[a0:a1].mean(axis=0)
+        d_vo = X_C0C_vo[b0:b1].mean(axis=0) - X_C0C_vo[a0:a1].mean(axis=0)
+        cosine = d_true @ d_vo / (np.linalg.norm(d_true) * np.linalg.norm(d_vo))
+        rows.append({"true_mm": (1e3 * d_true).round(2).tolist(), "vo_mm": (1e3 * d_vo).round(2).tolist(),
+                     "length_ratio": float(np.linalg.norm(d_vo) / np.linalg.norm(d_true)),
+                     "direction_error_deg": math.degrees(math.acos(min(1.0, cosine)))})
+    jitter = []
+    for a, b in rests:
+        deviation = (X_C0C_vo[a:b] - X_C0C_vo[a:b].mean(0)) - (X_C0C_true[a:b] - X_C0C_true[a:b].mean(0))
+        jitter.append(float(1e3 * np.linalg.norm(deviation, axis=1).mean()))
+    return {"segments": rows, "rest_jitter_mm": jitter}
+
+
+def rest_direction_rotation(vo, tcp, rests, frame_times) -> np.ndarray:
+    """R_BC from the rest-to-rest displacements alone (the later half of each rest, averaged):
+    Kabsch on the displacement vectors and their cross product."""
+    def rest_means(times, p, windows):
+        means = []
+        for a, b in windows:
+            t0, t1 = frame_times[a + (b - a) // 2], frame_times[b - 1]
+            inside = (times >= t0) & (times <= t1)
+            means.append(p[inside].mean(axis=0))
+        return np.array(means)
+    x = np.diff(rest_means(vo.times, vo.p, rests), axis=0)
+    y = np.diff(rest_means(tcp.times, tcp.p, rests), axis=0)
+    x = np.vstack([x, np.cross(x[0], x[1]) / np.linalg.norm(x[0])])
+    y = np.vstack([y, np.cross(y[0], y[1]) / np.linalg.norm(y[0])])
+    U, _, Vt = np.linalg.svd(y.T @ x)
+    return U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+
+
+def replay(path: str, variants: list[str], out_json: str | None) -> list[dict]:
+    from hdlr.calibration.matching import calibrate
+    from hdlr.calibration.trajectory import PoseTrajectory
+    from hdlr.kinematics import rotation_angle
+    from hdlr.perception.odometry import RgbdOdometryAccumulator, VisualOdometryConfig
+    from hdlr.scenario.task import CalibrationSection
+
+    data = dict(np.load(path))
+    t, K, mask = data["t"], data["K"], data["mask"]
+    X_BC_true = data["X_BC_true"]
+    X_C00 = np.linalg.inv(X_BC_true[0])
+    X_C0C_true = np.array([(X_C00 @ X)[:3, 3] for X in X_BC_true])
+    tcp = PoseTrajectory(data["tcp_t"], data["tcp_R"], data["tcp_p"])
+    rests = _segments(t, tcp.times, tcp.p)
+    R_kin = RotationMatrix(data["R_BC_kinematic"])
+    results = []
+    for text in variants:
+        if text == "truth":  # the evaluation's own floor: the true camera motion as the VO
+            vo = PoseTrajectory(t + float(data["clock_offset"]), np.array([(X_C00 @ X)[:3, :3] for X in X_BC_true]),
+                                X_C0C_true)
+            result = calibrate(vo, tcp, CalibrationSection())
+            print(json.dumps({"variant": text, "rot_deg": math.degrees(rotation_angle(R_kin, result.R_BC))}))
+            continue
+        config = yaml_load_typed(schema=VisualOdometryConfig, data=text, defaults=VisualOdometryConfig())
+        accumulator = RgbdOdometryAccumulator(K, config, mask)
+        start = time.perf_counter()
+        times, poses = [], []
+        for k in range(len(t)):
+            status = accumulator.add_frame(data["color"][k], data["depth"][k])
+            if status.success:
+                times.append(t[k] + float(data["clock_offset"]))
+                poses.append(status.X_C0C)
+        wall = time.perf_counter() - start
+        vo = PoseTrajectory.from_poses(times, poses)
+        calibration = dataclasses.replace(CalibrationSection(), odometry=config)
+        result = calibrate(vo, tcp, calibration)
+        X_vo = np.array([X.translation() for X in poses]) if len(poses) == len(t) else None
+        R_vo = [X.rotation() for X in poses]
+        rest_R = rest_direction_rotation(vo, tcp, rests, t + float(data["clock_offset"]))
+        row = {"variant": text,
+               "rest_kabsch_rot_deg": math.degrees(rotation_angle(R_kin, RotationMatrix(rest_R))),
+               "frames": len(t), "failures": accumulator.num_failures,
+               "odometry_ms_per_frame": 1e3 * wall / len(t),
+               "rot_deg": math.degrees(rotation_angle(R_kin, result.R_BC)),
+               "success": bool(result.success),
+               "mean_residual_mm": (1e3 * result.residual_mean_abs).round(3).tolist()}
+        if X_vo is not None:
+            row["drift_mm"] = float(1e3 * np.linalg.norm(X_vo[-1] - X_C0C_true[-1]))
+            row["drift_max_mm"] = float(1e3 * np.max(np.linalg.norm(X_vo - X_C0C_true, axis=1)))
+            rotation = [math.degrees(rotation_angle(RotationMatrix((X_C00 @ X)[:3, :3]), R))
+                        for X, R in zip(X_BC_true, R_vo)]
+            row["rotation_drift_deg"], row["rotation_drift_max_deg"] = rotation[-1], max(rotation)
+            row["rotation_drift_at_rests_deg"] = [float(np.mean(rotation[a:b])) for a, b in rests]
+            worst = int(np.argmax(np.linalg.norm(X_vo - X_C0C_true, axis=1)))
+            row["worst_frame"] = worst
+            row.update(shape_report(X_vo, X_C0C_true, rests))
+        print(json.dumps(row))
+        results.append(row)
+    if out_json:
+        with open(out_json, "w") as f:
+            json.dump({"recording": path, "results": results}, f, indent=2)
+    return results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    rec = sub.add_parser("record")
+    rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--sensing", default="realistic")
+    rec.add_argument("--scenario-text", action="append", default=[])
+    rec.add_argument("--out", required=True)
+    rep = sub.add_parser("replay")
+    rep.add_argument("recording")
+    rep.add_argument("--variant", action="append", default=[])
+    rep.add_argument("--json", default=None)
+    args = parser.parse_args()
+    if args.command == "record":
+        record(args.seed, args.sensing, args.out, args.scenario_text)
+    else:
+        replay(args.recording, args.variant or ["{}"], args.json)
+
+
+if __name__ == "__main__":
+    main()

@@ -65,8 +65,9 @@ def measure(scenario, f, axis, amplitude_m, amplitude_rad, cycles, warmup_s):
     events = [(t, lambda context, t=t: port.FixValue(context, reference(t))) for t in times]
 
     def on_step(context):
-        X_true = diagram.GetOutputPort("X_BT_true").Eval(context)
-        X_kin = diagram.GetOutputPort("X_BT_measured").Eval(context)
+        # Copies: Eval returns the cache's value, which the next step overwrites.
+        X_true = RigidTransform(diagram.GetOutputPort("X_BT_true").Eval(context))
+        X_kin = RigidTransform(diagram.GetOutputPort("X_BT_measured").Eval(context))
         samples.append((context.get_time(), X_true, X_kin))
 
     simulate(diagram, scenario, station, end_time=end, step_s=0.01, events=events,

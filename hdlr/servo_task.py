@@ -14,6 +14,7 @@ import dataclasses
 import math
 
 import numpy as np
+from pydrake.math import RigidTransform
 
 from hdlr import servo
 from hdlr.kinematics import rotation_angle
@@ -47,7 +48,8 @@ class ServoTask(LookThenMove):
     def _remember(self, s, t, X_BT):
         v = s.servo
         keep = self.config.servo.history_s
-        history = tuple(h for h in v.history if h[0] >= t - keep) + ((t, X_BT),)
+        # A copy: X_BT may be the upstream cache's value, which the next evaluation overwrites.
+        history = tuple(h for h in v.history if h[0] >= t - keep) + ((t, RigidTransform(X_BT)),)
         return dataclasses.replace(s, servo=dataclasses.replace(v, history=history))
 
     def _begin_servo(self, s, t, goal_status):

@@ -194,3 +194,18 @@ def test_a_goal_straying_beyond_one_commands_limits_is_refused():
     state = _apply(state, task.step(state, t, _frame(t - DT, far), X_BT, arrived, None))
     assert state.status.phase == "aborted" and "unsafe command refused" in state.status.reason
     assert state.status.unsafe_refused == 1
+
+
+def test_the_history_keeps_copies_of_the_measured_pose():
+    """In the loop X_BT_measured is the upstream cache's value, overwritten in place by the next
+    evaluation: the latency compensation needs copies, or every past pose would be the current one."""
+    task = _task()
+    state, arrived = _servoing(task)
+    X = RigidTransform(X_BT)
+    t = state.servo.history[-1][0]
+    for k in range(3):
+        t += DT
+        X.set_translation(X_BT.translation() + [0.01 * k, 0.0, 0.0])  # the same object, moved
+        state = _apply(state, task.step(state, t, EstimateSet(), X, arrived, None))
+    xs = [h[1].translation()[0] - X_BT.translation()[0] for h in state.servo.history[-3:]]
+    np.testing.assert_allclose(xs, [0.0, 0.01, 0.02], atol=1e-12)

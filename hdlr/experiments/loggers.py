@@ -69,6 +69,9 @@ class RunLogs:
     raw: dict = dataclasses.field(default_factory=dict)  # stamp -> (X_CO1, X_CO2, reasons)
     filtered: dict = dataclasses.field(default_factory=dict)  # stamp -> (X_CO1, X_CO2)
     images: dict = dataclasses.field(default_factory=dict)  # label -> (rgb, X_CO1, X_CO2)
+    # Servo mode: per tracker stamp, (orientation error deg, remaining error in Hk (3,) m, and per
+    # object (obj_id, status, confidence, re-initialisations)), the sequencer's view at that step.
+    servo: dict = dataclasses.field(default_factory=dict)
     X_O2Hk: RigidTransform = dataclasses.field(default_factory=RigidTransform)  # hole k
     depth_offset: float = 0.0  # z_o (m)
     K: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))  # pose camera intrinsics
@@ -128,6 +131,15 @@ class EstimateRecorder:
         if filtered.stamp == filtered.stamp and filtered.stamp not in self.logs.filtered:
             e1, e2 = filtered.get(PEG_OBJ_ID), filtered.get(SLAB_OBJ_ID)
             self.logs.filtered[filtered.stamp] = (e1.X_CO, e2.X_CO)
+        tracker = getattr(self.pipeline, "tracker", None)
+        if tracker is not None:
+            tracked = tracker.estimates_output.Eval(tracker.GetMyContextFromRoot(context))
+            if tracked.stamp == tracked.stamp and tracked.stamp not in self.logs.servo:
+                sequencer = self.pipeline.sequencer
+                status = sequencer.status_output.Eval(sequencer.GetMyContextFromRoot(context))
+                self.logs.servo[tracked.stamp] = (
+                    status.orientation_error_deg, np.array(status.position_error_Hk, float),
+                    tuple((e.obj_id, e.status, e.score, e.reinitializations) for e in tracked.estimates))
 
 
 def capture_view(pipeline: Pipeline, context, logs: RunLogs, label: str) -> None:

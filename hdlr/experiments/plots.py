@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.math import RigidTransform
 
+from hdlr.alignment import true_tip_error_in_hole
 from hdlr.experiments.loggers import RunLogs
 from hdlr.experiments.metrics import error_series
 from hdlr.models.objects import PegGeometry, SlabGeometry
@@ -108,7 +109,57 @@ def plot_case(logs: RunLogs, summary: dict, out: Path) -> list[str]:
         fig.savefig(out / "montage.png", dpi=90)
         plt.close(fig)
         files.append("montage.png")
+    if logs.servo:
+        files.append(plot_servo(logs, summary, out / "servo.png"))
     return files
+
+
+def plot_servo(logs: RunLogs, summary: dict, path: Path) -> str:
+    """The servo mode (issue 13): the errors the servo drives to zero against time, the true tip
+    error, the tracker's confidence per object and its re-initialisations; lost and paused
+    stretches shaded. Returns the file name."""
+    import matplotlib.pyplot as plt
+
+    stamps = np.array(sorted(logs.servo))
+    rows = [logs.servo[t] for t in stamps]
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    orientation = np.array([r[0] for r in rows])
+    remaining = np.array([r[1] for r in rows])
+    axes[0].plot(stamps, orientation, label="orientation error (deg)")
+    axes[0].plot(stamps, 1e3 * np.hypot(remaining[:, 0], remaining[:, 1]), label="lateral still to go (mm)")
+    axes[0].plot(stamps, 1e3 * np.abs(remaining[:, 2]), label="depth still to go (mm)")
+    if len(logs.t) and len(logs.X_WO1_true) and len(logs.X_WO2_true):
+        tip = [true_tip_error_in_hole(X1, X2, logs.X_O2Hk, logs.depth_offset)[0]
+               for X1, X2 in zip(logs.X_WO1_true, logs.X_WO2_true)]
+        axes[0].plot(logs.t, 1e3 * np.array(tip), "k--", lw=0.8, label="true lateral tip error (mm, CAD hole)")
+    axes[0].set_yscale("symlog", linthresh=1.0)
+    axes[0].set_ylabel("error")
+    axes[0].legend(fontsize=8)
+    names = {1: "peg", 2: "slab"}
+    for k, obj_id in enumerate(sorted({e[0] for r in rows for e in r[2]})):
+        per = [next((e for e in r[2] if e[0] == obj_id), None) for r in rows]
+        confidence = np.array([e[2] if e else np.nan for e in per])
+        reinit = np.array([e[3] if e else np.nan for e in per])
+        axes[1].plot(stamps, confidence, label=names.get(obj_id, str(obj_id)))
+        axes[2].step(stamps, reinit, where="post", label=names.get(obj_id, str(obj_id)))
+        lost = np.array([e is not None and e[1] in ("lost", "uninitialised") for e in per])
+        for ax in axes[1:]:
+            ax.fill_between(stamps, 0, 1, where=lost, transform=ax.get_xaxis_transform(),
+                            color=f"C{k}", alpha=0.12, step="post")
+    axes[1].set_ylabel("tracker confidence")
+    axes[1].legend(fontsize=8)
+    axes[2].set_ylabel("re-initialisations")
+    axes[2].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        for span in summary.get("phases", {}).values():
+            ax.axvline(span["start_s"], color="0.5", ls=":", lw=1)
+    axes[0].set_title(f"Visual servoing [{summary.get('estimator', '?')}]: task time "
+                      f"{summary.get('task_time_s') or float('nan'):.1f} s (shaded: object lost or paused)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path.name
 
 
 def peg_outline(n: int = 24) -> list[np.ndarray]:

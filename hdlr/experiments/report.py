@@ -43,6 +43,11 @@ def write_report(summary: dict, files: list[str], out: Path) -> None:
         + f"; hole {summary['hole_index']} (radial clearance "
           f"{summary['hole_radial_clearance_mm']:.1f} mm), depth offset z_o "
           f"{summary['depth_offset_mm']:.0f} mm.", "",
+        f"Mode: {summary.get('mode', 'look_then_move')}; task time "
+        + (f"{summary['task_time_s']:.1f} s simulated" if summary.get("task_time_s") is not None
+           else "— (not converged)")
+        + (f"; tool sway after convergence {summary['tool_oscillation_after_convergence_mm']:.2f} mm peak to peak"
+           if summary.get("tool_oscillation_after_convergence_mm") is not None else "") + ".", "",
         "| phase | commands | duration (s) |", "|---|---|---|",
     ]
     for name, phase in summary["phases"].items():
@@ -86,6 +91,8 @@ def print_summary(summary: dict) -> None:
     t1, t3 = summary["table1_orientation_error_deg"], summary["table3_position_error_mm"]
     rows = [
         ("estimator", summary["estimator"]),
+        ("mode / task time", f"{summary.get('mode', 'look_then_move')} / " + (
+            f"{summary['task_time_s']:.1f} s" if summary.get("task_time_s") is not None else "not converged")),
         ("result", f"{'success' if summary['success'] else 'FAILURE'} ({summary['phase']}"
                    + (f": {summary['reason']}" if summary["reason"] else "") + ")"),
         ("commands (orient / calib / pos)", " / ".join(

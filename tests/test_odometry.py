@@ -28,6 +28,8 @@ from hdlr.perception.odometry import (
 )
 
 WIDTH, HEIGHT = 640, 480
+# The dense odometry's settings before the filtered ICP became the default: keyframes 12 mm apart.
+DENSE = dict(depth_filter="none", keyframe_translation=0.012, keyframe_rotation_deg=1.2)
 
 
 def _texture(path, seed):
@@ -143,7 +145,7 @@ def test_masked_odometry_follows_the_camera(rendered, backend):
     # frame's labels here; a real system projects the tool's CAD model).
     static_mask = frames[0][2] != 50
     assert 0.02 < 1 - static_mask.mean() < 0.3
-    accumulator = RgbdOdometryAccumulator(scene.K, VisualOdometryConfig(backend=backend),
+    accumulator = RgbdOdometryAccumulator(scene.K, VisualOdometryConfig(backend=backend, **DENSE),
                                           static_mask=static_mask)
     # Open3D takes ~0.5 s a frame here: track every other frame (steps of ~5 mm) to stay quick.
     step = 1 if backend == "opencv" else 2
@@ -192,9 +194,32 @@ def test_depth_filter_smooths_noise_and_keeps_edges():
     assert np.all(np.abs(smoothed[20:-20, width // 2 - 2] - 2.0) < 0.01)
     assert np.all(np.abs(smoothed[20:-20, width // 2 + 1] - 2.5) < 0.01)
     assert np.all(smoothed[:10, :10] == 0.0)
-    assert filtered_depth(noisy, VisualOdometryConfig()) is noisy
+    assert filtered_depth(noisy, VisualOdometryConfig(depth_filter="none")) is noisy
     with pytest.raises(ValueError, match="depth_filter"):
         filtered_depth(noisy, VisualOdometryConfig(depth_filter="gaussian"))
+
+
+def test_adaptive_depth_filter_follows_the_measured_noise():
+    """The default filter smooths in inverse depth with a range std of a multiple of the noise it
+    measures in the image: realistic noise is removed, noise-free depth (a slanted plane and a
+    step) passes unchanged."""
+    from hdlr.perception.odometry import inverse_depth_noise
+
+    height, width = 120, 160
+    v, u = np.mgrid[0:height, 0:width]
+    truth = (1.5 + 0.004 * u + 0.002 * v).astype(np.float32)  # a slanted plane 1.5-2.4 m away
+    truth[:, width // 2:] += 0.4
+    config = VisualOdometryConfig(depth_filter="adaptive", depth_filter_px=15)
+    np.testing.assert_allclose(filtered_depth(truth, config), truth, rtol=1e-6)
+    rng = np.random.default_rng(2)
+    inverse = 1.0 / truth + rng.normal(0.0, 0.0015, truth.shape)  # a stereo sensor's noise
+    noisy = (1.0 / inverse).astype(np.float32)
+    assert inverse_depth_noise(inverse.astype(np.float32)) == pytest.approx(0.0015, rel=0.15)
+    smoothed = filtered_depth(noisy, config)
+    inner = np.s_[20:-20, 20:width // 2 - 10]
+    # Measured 0.35 of the noise is left (on this steep a slope the range std narrows the window).
+    assert np.std(smoothed[inner] - truth[inner]) < 0.4 * np.std(noisy[inner] - truth[inner])
+    assert np.all(np.abs(smoothed[20:-20, width // 2 + 2] - truth[20:-20, width // 2 + 2]) < 0.01)
 
 
 def test_filtered_icp_odometry_ignores_depth_noise(rendered):
@@ -203,30 +228,50 @@ def test_filtered_icp_odometry_ignores_depth_noise(rendered):
     scene, poses, frames = rendered
     mask = frames[0][2] != 50
     noisy = _noisy(frames)[::2]
-    config = VisualOdometryConfig(backend="icp", keyframe_translation=0.5, keyframe_rotation_deg=20.0,
-                                  depth_filter="bilateral", depth_filter_px=9, depth_filter_range_m=0.03)
+    config = VisualOdometryConfig()  # the default: backend icp on filtered depth
+    assert config.backend == "icp" and config.depth_filter == "adaptive"
     accumulator = RgbdOdometryAccumulator(scene.K, config, static_mask=mask)
     drift, rotation_drift = _drift(accumulator, poses[::2], noisy, None)
-    # Measured: 0.33 mm / 0.008 deg, the same as on clean depth (unfiltered: 1.05 mm / 0.044 deg).
+    # Measured (bilateral 9 px / 3 cm): 0.33 mm / 0.008 deg, as on clean depth (unfiltered: 1.05 mm /
+    # 0.044 deg).
     assert drift < 0.0006 and rotation_drift < 0.02, (drift, rotation_drift)
+
+
+def test_filtered_icp_odometry_refuses_garbage_frames(rendered):
+    """The odometry_failure fault (docs/faults.md): frames of uniform noise must fail, not move
+    the camera, so the calibrator can count them."""
+    from hdlr.faults import garbage_depth, garbage_image
+
+    scene, poses, frames = rendered
+    accumulator = RgbdOdometryAccumulator(scene.K, VisualOdometryConfig(), static_mask=frames[0][2] != 50)
+    assert accumulator.add_frame(frames[0][0], frames[0][1]).success
+    rng = np.random.default_rng(3)
+    for k in range(3):
+        status = accumulator.add_frame(garbage_image(frames[1][0], rng), garbage_depth(frames[1][1], rng))
+        assert not status.success and "did not converge" in status.reason
+        assert status.num_failures == k + 1 and status.X_C0C.IsExactlyEqualTo(RigidTransform())
+    status = accumulator.add_frame(frames[4][0], frames[4][1])
+    X_true = poses[0].inverse() @ poses[4]
+    assert status.success and np.linalg.norm(status.X_C0C.translation() - X_true.translation()) < 0.001
 
 
 def test_unmasked_tool_corrupts_odometry(rendered):
     scene, poses, frames = rendered
-    accumulator = RgbdOdometryAccumulator(scene.K)
+    dense = VisualOdometryConfig(backend="opencv", **DENSE)
+    accumulator = RgbdOdometryAccumulator(scene.K, dense)
     errors = []
     for X_WC, (color, depth, _) in zip(poses, frames):
         accumulator.add_frame(color, depth)
         errors.append(np.linalg.norm(accumulator.X_C0C.translation()
                                      - poses[0].inverse().multiply(X_WC).translation()))
-    masked = RgbdOdometryAccumulator(scene.K, static_mask=frames[0][2] != 50)
+    masked = RgbdOdometryAccumulator(scene.K, dense, static_mask=frames[0][2] != 50)
     masked_drift, _ = _drift(masked, poses, frames, None)
     assert max(errors) > 0.002 > masked_drift
 
 
 def test_failed_frames_keep_the_pose_and_are_counted(rendered):
     scene, poses, frames = rendered
-    config = VisualOdometryConfig()
+    config = VisualOdometryConfig(backend="opencv", **DENSE)
     mask = frames[0][2] != 50
     state = initial_odometry_state()
     state, status = odometry_step(state, frames[0][0], frames[0][1], scene.K, config, mask)
@@ -290,7 +335,7 @@ def test_kept_opencv_odometry_repeats_a_fresh_one_exactly(rendered):
 
     scene, _, frames = rendered
     mask = frames[0][2] != 50
-    config = VisualOdometryConfig()
+    config = VisualOdometryConfig(depth_filter="none")
     other = VisualOdometryConfig(max_depth_difference=0.05, iteration_counts=[5, 5, 5], terms="rgb_depth")
     prepared = [prepare_rgbd_frame(color, depth, mask, config)[0] for color, depth, _ in frames]
     pairs = [(i, i - 1) for i in range(1, 6)] + [(4, 0), (2, 5), (1, 0)]

@@ -104,13 +104,16 @@ def test_odometry_needs_the_mask(rendered):
     scenario, station, frames, truth, _ = rendered
     K = scenario.odometry_camera.K()
     assert np.linalg.norm(truth[-1].translation()) > 0.03
-    # The default odometry (ICP on depth against keyframes): measured 0.0005 mm masked, 0.035 mm
-    # unmasked over 31 mm; the tool still pulls, far less than it pulled the photometric term.
-    masked = _error_mm(frames, truth, K, station.valid_mask)
-    unmasked = _error_mm(frames, truth, K, None)
+    # The dense odometry (OpenCV ICP on depth against 12 mm keyframes): measured 0.0005 mm masked,
+    # 0.035 mm unmasked over 31 mm; the tool still pulls, far less than it pulled the photometric term.
+    dense = VisualOdometryConfig(backend="opencv", depth_filter="none", keyframe_translation=0.012,
+                                 keyframe_rotation_deg=1.2)
+    masked = _error_mm(frames, truth, K, station.valid_mask, dense)
+    unmasked = _error_mm(frames, truth, K, None, dense)
     assert masked < 0.1 and unmasked > 10.0 * masked
     # Frame-to-frame ICP + photometric terms: measured 0.5 mm masked, 3.0 mm unmasked.
-    photometric = VisualOdometryConfig(terms="rgb_depth", keyframe_translation=0.0, keyframe_rotation_deg=0.0)
+    photometric = VisualOdometryConfig(backend="opencv", depth_filter="none", terms="rgb_depth",
+                                       keyframe_translation=0.0, keyframe_rotation_deg=0.0)
     masked = _error_mm(frames, truth, K, station.valid_mask, photometric)
     unmasked = _error_mm(frames, truth, K, None, photometric)
     assert masked < 1.0

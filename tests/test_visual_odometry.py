@@ -131,8 +131,11 @@ def test_keyframes_keep_realistic_sensor_noise_from_accumulating():
                      @ station.vision.X_TC_true)
     truth = (poses[0].inverse() @ poses[-1]).translation()
     errors = {}
-    for name, config in (("keyframes", VisualOdometryConfig()),
-                         ("frame_to_frame", VisualOdometryConfig(keyframe_translation=0.0, keyframe_rotation_deg=0.0))):
+    dense = dict(backend="opencv", depth_filter="none")  # the dense odometry these figures are of
+    for name, config in (("keyframes", VisualOdometryConfig(keyframe_translation=0.012, keyframe_rotation_deg=1.2,
+                                                            **dense)),
+                         ("frame_to_frame", VisualOdometryConfig(keyframe_translation=0.0, keyframe_rotation_deg=0.0,
+                                                                 **dense))):
         accumulator = RgbdOdometryAccumulator(stream.K, config, static_mask=station.valid_mask)
         for color, depth in frames:
             accumulator.add_frame(color, depth)

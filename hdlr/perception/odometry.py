@@ -1,6 +1,7 @@
-"""Frame-to-frame RGB-D visual odometry accumulated into the camera trajectory X_C0C.
+"""Keyframe RGB-D visual odometry accumulated into the camera trajectory X_C0C.
 
-Backends: OpenCV 5's cv2.Odometry (RGB_DEPTH, the default) and Open3D's compute_rgbd_odometry.
+Backends: point-to-plane ICP from the last pose (the default, on noise-adaptively filtered depth),
+OpenCV 5's cv2.Odometry, Open3D's compute_rgbd_odometry, and KLT corners with PnP.
 Pixels that move with the camera (tool, wrist) must be excluded by a static validity mask, or the
 odometry sees them standing still and underestimates the motion.
 
@@ -19,8 +20,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 class VisualOdometryConfig:
     """RGB-D odometry settings."""
 
-    # "opencv" (cv2.Odometry, RGB_DEPTH) or "open3d" (compute_rgbd_odometry, hybrid term).
-    backend: str = "opencv"
+    # "icp" (point-to-plane ICP from the last pose, hdlr/perception/icp_odometry.py), "opencv"
+    # (cv2.Odometry, dense, no initial guess), "open3d" (compute_rgbd_odometry, hybrid term) or
+    # "features" (KLT corners + PnP, hdlr/perception/feature_odometry.py). The default, ICP on
+    # filtered depth against the path's first frame, is the one that keeps the calibration under
+    # realistic depth noise (docs/sensing.md, calibration; benchmarks/results/calibrate_realistic_ablation).
+    backend: str = "icp"
     # Depth range [m] of the pixels used.
     min_depth: float = 0.1
     max_depth: float = 4.0
@@ -30,10 +35,18 @@ class VisualOdometryConfig:
     max_translation_per_frame: float = 0.15
     max_rotation_per_frame_deg: float = 15.0
     # Edge-preserving smoothing of each depth image before it is used: "none", "median" (a
-    # depth_filter_px median of the valid depths) or "bilateral" (range std depth_filter_range_m).
-    depth_filter: str = "none"
-    depth_filter_px: int = 5
-    depth_filter_range_m: float = 0.02
+    # depth_filter_px median), "bilateral" (a depth_filter_px window, spatial std depth_filter_px,
+    # range std depth_filter_range_m) or "adaptive" (the same in inverse depth, with a range std of
+    # depth_filter_noise_multiple times the noise measured in the image: noise-free depth passes
+    # unchanged). Why: zero-mean per-frame depth noise (~1 cm at 2.6 m) tilts the surface normals
+    # the registration linearises about, and the noisy regressors shorten the motion it reports
+    # along the directions few surfaces constrain (ICP reported the calibration path's first 51 mm,
+    # across the image, 5 % short, the second 201 mm, down the image, true to 0.2 %): the matching
+    # sees a sheared path and turns it into rotation error (dev seed 0: 1.27 deg; adaptive: 0.12).
+    depth_filter: str = "adaptive"
+    depth_filter_px: int = 15
+    depth_filter_range_m: float = 0.05
+    depth_filter_noise_multiple: float = 5.0
     # Fewest valid (finite, in range, unmasked) depth pixels for a frame to be used.
     min_valid_pixels: int = 2000
     # Gauss–Newton iterations per pyramid level, finest first (OpenCV backend).
@@ -49,9 +62,11 @@ class VisualOdometryConfig:
     # the calibration came out 41 deg wrong). ICP on depth against 12 mm keyframes: 1.7 mm over
     # 150 mm (8 mm: 6.0, 20 mm: 5.2; rgb_depth with 5 / 8 mm keyframes: 20 / 17 mm), ideal sensing
     # 0.04 mm, harsh 29 mm. The dense odometry takes no initial guess: keyframes much past 20 mm
-    # stop converging.
-    keyframe_translation: float = 0.012
-    keyframe_rotation_deg: float = 1.2
+    # stop converging (with backend opencv use 0.012 m / 1.2 deg). The guided ICP converges against
+    # a keyframe far away, so by default the short calibration path is tracked against its first
+    # frame alone: the error of one registration, not a sum of them.
+    keyframe_translation: float = 0.5
+    keyframe_rotation_deg: float = 20.0
     # Backend "icp" (hdlr/perception/icp_odometry.py): the clouds take every icp_stride_px-th pixel,
     # normals from icp_normal_neighbours neighbours; correspondence distances coarse to fine [m],
     # iterations per distance, Tukey width [m], and the fewest source points with a correspondence
@@ -160,6 +175,18 @@ def prepare_rgbd_frame(color: np.ndarray, depth: np.ndarray, valid_mask: np.ndar
     return RgbdFrame(rgb=rgb, gray=gray, depth=depth), ""
 
 
+def inverse_depth_noise(inverse_depth: np.ndarray) -> float:
+    """Robust std of the per-pixel noise of an inverse-depth image (0 = invalid): the median
+    absolute second difference along rows, which a plane's slope does not enter and edges barely
+    move, over sqrt(6) (the std of a second difference of white noise) and 0.6745 (MAD to std)."""
+    w = inverse_depth
+    second = w[:, :-2] - 2.0 * w[:, 1:-1] + w[:, 2:]
+    valid = (w[:, :-2] > 0) & (w[:, 1:-1] > 0) & (w[:, 2:] > 0)
+    if not np.any(valid):
+        return 0.0
+    return float(np.median(np.abs(second[valid]))) / (0.6745 * np.sqrt(6.0))
+
+
 def filtered_depth(depth: np.ndarray, config: VisualOdometryConfig) -> np.ndarray:
     """`config.depth_filter` applied to a depth image (0 = invalid, kept invalid)."""
     import cv2
@@ -172,8 +199,17 @@ def filtered_depth(depth: np.ndarray, config: VisualOdometryConfig) -> np.ndarra
     elif config.depth_filter == "bilateral":
         smoothed = cv2.bilateralFilter(depth, config.depth_filter_px, config.depth_filter_range_m,
                                        config.depth_filter_px)
+    elif config.depth_filter == "adaptive":
+        # In inverse depth, where a stereo sensor's noise is about the same at every range; the
+        # range std follows the noise measured in this image, so noise-free depth passes unchanged.
+        inverse = np.where(valid, 1.0 / np.where(valid, depth, 1.0), 0.0).astype(np.float32)
+        sigma = config.depth_filter_noise_multiple * inverse_depth_noise(inverse)
+        if sigma <= 0.0:
+            return depth
+        inverse = cv2.bilateralFilter(inverse, config.depth_filter_px, sigma, config.depth_filter_px)
+        smoothed = np.where(inverse > 0, 1.0 / np.where(inverse > 0, inverse, 1.0), 0.0).astype(np.float32)
     else:
-        raise ValueError(f"unknown depth_filter {config.depth_filter!r}; choose none, median or bilateral")
+        raise ValueError(f"unknown depth_filter {config.depth_filter!r}; choose none, median, bilateral or adaptive")
     return np.where(valid & (smoothed > 0), smoothed, 0).astype(np.float32)
 
 

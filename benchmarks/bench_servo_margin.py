@@ -10,7 +10,10 @@ every frequency; the gain margin is 1 / max_f |L(f)|.
 H_b is measured here: the reference is streamed at the servo's rate (30 Hz, through the quintic /
 resolved-rate / joint-control chain exactly as the servo streams it) as r(t) = r0 + A sin(2π f t)
 along one direction of the base (or a turn about one axis of the tool), and b's component at f is
-fitted after a warm-up. |F(f)| = 1 / sqrt(1 + (2π f τ)²) is the servo's first-order filter.
+fitted after a warm-up (the norm of its three components' amplitudes, per unit of the driven one:
+the bending answers a sideways motion with droop too). |F(f)| = 1 / sqrt(1 + (2π f τ)²) is the
+servo's first-order filter. The quintic chain is inside H_b: each streamed goal plans a quintic of at
+least trajectory.min_duration_s, which is what keeps the reference's energy off the bending mode.
 Writes benchmarks/results/bench_servo_margin.json.
 
     .venv/bin/python benchmarks/bench_servo_margin.py [--amplitude-mm 5] [--cycles 4]
@@ -74,17 +77,20 @@ def measure(scenario, f, axis, amplitude_m, amplitude_rad, cycles, warmup_s):
              prepare=lambda context: port.FixValue(context, X0), on_step=on_step)
     t = np.array([s[0] for s in samples])
     keep = t >= warmup_s
+    # b in all three components (the bending answers a sideways motion with droop too): the norm of
+    # the per-component amplitudes at f; the tracking along the driven direction only.
     if direction is not None:
         u = np.asarray(direction)
-        b = np.array([(Xt.translation() - Xk.translation()) @ u for _, Xt, Xk in samples])
+        b = np.array([Xt.translation() - Xk.translation() for _, Xt, Xk in samples])
         y = np.array([(Xk.translation() - X0.translation()) @ u for _, _, Xk in samples])
         scale = amplitude_m
     else:
         u = np.asarray(tool_axis)
-        b = np.array([so3_log(Xk.rotation().matrix().T @ Xt.rotation().matrix()) @ u for _, Xt, Xk in samples])
+        b = np.array([so3_log(Xk.rotation().matrix().T @ Xt.rotation().matrix()) for _, Xt, Xk in samples])
         y = np.array([so3_log(X0.rotation().matrix().T @ Xk.rotation().matrix()) @ u for _, _, Xk in samples])
         scale = amplitude_rad
-    return fit_amplitude(t[keep], b[keep], f) / scale, fit_amplitude(t[keep], y[keep], f) / scale
+    h_b = math.sqrt(sum(fit_amplitude(t[keep], b[keep, i], f) ** 2 for i in range(3)))
+    return h_b / scale, fit_amplitude(t[keep], y[keep], f) / scale
 
 
 def so3_exp_axis(axis, angle):

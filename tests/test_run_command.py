@@ -49,6 +49,10 @@ def test_end_to_end_oracle_case_succeeds(case):
     assert summary["true_lateral_error_final_mm"] < summary["hole_radial_clearance_mm"]
     assert max(summary["table1_orientation_error_deg"][:2]) < 1.5
     assert summary["true_orientation_error_deg"] < 1.0
+    # Issue 13's keys: the mode, the time until converged (the position phase's end), the sway.
+    assert summary["mode"] == "look_then_move"
+    assert summary["task_time_s"] == pytest.approx(summary["phases"]["position"]["end_s"])
+    assert 0.0 <= summary["tool_oscillation_after_convergence_mm"] < 5.0
     json.dumps(summary)  # serialisable as summary.json
 
 
@@ -76,6 +80,13 @@ def test_observer_sees_every_step_and_phase(case):
     order = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
     assert order == ["orientation", "calibration", "position"]
     assert observed[-1][2]  # the final hold runs after the task finished
+
+
+def test_an_unknown_sequencer_mode_is_refused():
+    from hdlr.diagrams.pipeline import make_pipeline
+
+    with pytest.raises(ValueError, match="look_then_move or servo"):
+        make_pipeline(load_scenario(data=[SMALL, "sequencer: {mode: visual}"]))
 
 
 def test_oracle_odometry_is_labelled_and_unknown_odometry_refused():

@@ -372,4 +372,4 @@ def campaign_header(base: Scenario, rows: list[dict], seed: int) -> dict:
             "pose_mode": "oracle" if estimators == ["oracle"] else ("RGB-D" if rgbd else "RGB-only"),
             "estimator": estimators, "odometry": base.perception.odometry, "renderer": base.scene.renderer,
             "appearance": base.scene.appearance, "seed": int(seed),
-            "seed_role": seed_role(seed), "code": code}
+            "seed_role": seed_role(seed), "code": code, "mode": base.sequencer.mode}

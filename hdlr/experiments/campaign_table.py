@@ -35,6 +35,8 @@ COLUMNS = [
     ("cal rot [deg]", "table2_calibration.camera_rotation_error_deg", None),
     # Simulated time until the task converged (issue 13: look-then-move against servo).
     ("task time [s]", "task_time_s", None),
+    # Peak-to-peak sway of the true tool after convergence (issue 13's floor: < 0.5 mm).
+    ("sway [mm]", "tool_oscillation_after_convergence_mm", None),
 ]
 # Frame-to-frame jitter of the Table 3 error, shown beside T3 when the summaries hold it.
 JITTER_COLUMNS = [(f"T3 jitter {axis} [mm]", "t3_jitter_mm", i) for i, axis in enumerate("XYZ")]
@@ -196,6 +198,7 @@ def read_campaign(folder) -> tuple[list[dict], dict]:
     header.setdefault("odometry", summary.get("odometry") or ", ".join(sorted({str(r.get("odometry", "?"))
                                                                                  for r in rows})))
     header.setdefault("seed", summary.get("seed", (summary.get("campaign") or {}).get("seed")))
+    header.setdefault("mode", ", ".join(sorted({str(r.get("mode", "look_then_move")) for r in rows})))
     if "pose_mode" not in header:  # a campaign from before the header: its base scenario says
         base = folder / "base_scenario.json"
         perception = json.loads(base.read_text()).get("perception", {}) if base.is_file() else {}
@@ -218,6 +221,9 @@ ABLATION_ROWS = [
     ("true axis max [deg]", "true axis [deg]", "max"),
     ("calibration rotation mean [deg]", "cal rot [deg]", "mean"),
     ("calibration rotation max [deg]", "cal rot [deg]", "max"),
+    ("task time mean [s]", "task time [s]", "mean"),
+    ("task time max [s]", "task time [s]", "max"),
+    ("tool sway after convergence max [mm]", "sway [mm]", "max"),
 ]
 
 
@@ -258,7 +264,7 @@ def ablation_table(folders, names=None) -> tuple[str, dict]:
     def row(label, cells, paper=""):
         lines.append(f"| {label} | " + " | ".join(str(c) for c in cells) + f" | {paper} |")
 
-    for key in ("sensing", "pose_mode", "estimator", "odometry"):
+    for key in ("mode", "sensing", "pose_mode", "estimator", "odometry"):
         row(key.replace("_", " "), [", ".join(v) if isinstance(v := c["header"].get(key, "?"), list) else v
                                     for c in campaigns])
     row("seed", [f"{c['header'].get('seed')}" + (f" ({c['header']['seed_role']})" if c["header"].get("seed_role")

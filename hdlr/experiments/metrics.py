@@ -172,10 +172,13 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
         # converged (the position phase's end; None when it did not converge).
         "mode": scenario.sequencer.mode,
         "task_time_s": float(ends["position"]) if status.converged and "position" in ends else None,
-        # The tool's sway once the task converged: the largest peak-to-peak of the true peg tip's
-        # position in the hole frame (x, y, along the normal) over the final hold (mm).
+        # The tool's sway once the task converged and its last commanded motion ended (the
+        # trajectory's arrival; a servo's last streamed goal arrives up to a quintic later): the
+        # largest peak-to-peak of the true peg tip in the hole frame (x, y, normal) over the rest
+        # of the final hold (mm).
         "tool_oscillation_after_convergence_mm": tool_sway_mm(
-            logs, ends["position"] if status.converged and "position" in ends else None, X_WO2, X_O2Hk_true),
+            logs, max(ends["position"], goal_status.arrival_time) if status.converged and "position" in ends
+            else None, X_WO2, X_O2Hk_true),
         "phase": status.phase,
         "reason": status.reason,
         "converged": status.converged,

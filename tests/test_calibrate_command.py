@@ -56,13 +56,14 @@ def test_calibrates_in_simulation(small_run, tmp_path):
 
 def test_calibrates_under_realistic_sensing():
     """The realistic sensor (depth noise, quantization, lens, timing) on the default stream and path:
-    calibrated, but not yet to the 0.3 deg floor (measured 1.25 deg on the default case,
-    benchmarks/results/calibrate_realistic; the odometry's drift is what is left: docs/sensing.md)."""
+    calibrated to issue 11's 0.3 deg floor by the default odometry, ICP against the path start on
+    noise-adaptively filtered depth (measured 0.12 deg on this development case; the dense OpenCV
+    odometry it replaced: 1.25 deg, docs/sensing.md)."""
     summary, _ = run_calibration(load_scenario(data="sensing: {preset: realistic}"))
     assert summary["calibrated"], summary["failure_reason"]
     assert summary["vo_failures"] <= 0.05 * summary["vo_frames"]
-    assert summary["vo_drift_mm"] < 10.0
-    assert summary["camera_rotation_error_deg"] < 2.0
+    assert summary["vo_drift_mm"] < 5.0
+    assert summary["camera_rotation_error_deg"] < 0.3
 
 
 def test_too_short_a_path_publishes_nothing():

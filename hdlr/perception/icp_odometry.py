@@ -39,7 +39,8 @@ def _cloud_of(frame, K, config):
     key = id(frame)
     if key in _CLOUDS and _CLOUDS[key][0] is frame:
         return _CLOUDS[key][1]
-    cloud = depth_cloud(frame.depth, K, config.icp_stride_px, config.icp_normal_neighbours)
+    stride = max(1, round(config.icp_stride_px * frame.depth.shape[1] / 640))  # the same angular density
+    cloud = depth_cloud(frame.depth, K, stride, config.icp_normal_neighbours)
     if len(_CLOUDS) >= _CLOUDS_KEPT:
         _CLOUDS.pop(next(iter(_CLOUDS)))
     _CLOUDS[key] = (frame, cloud)  # the frame is kept with it, so its id is not reused meanwhile

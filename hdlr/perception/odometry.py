@@ -67,10 +67,12 @@ class VisualOdometryConfig:
     # frame alone: the error of one registration, not a sum of them.
     keyframe_translation: float = 0.5
     keyframe_rotation_deg: float = 20.0
-    # Backend "icp" (hdlr/perception/icp_odometry.py): the clouds take every icp_stride_px-th pixel,
-    # normals from icp_normal_neighbours neighbours; correspondence distances coarse to fine [m],
-    # iterations per distance, Tukey width [m], and the fewest source points with a correspondence
-    # (fraction) for a step to count.
+    # Backend "icp" (hdlr/perception/icp_odometry.py): the clouds take every icp_stride_px-th pixel
+    # of a 640-pixel-wide image (proportionally fewer pixels apart in a smaller one: the sideways
+    # motion is pinned by the few surfaces across it, and at 320x240 every 4th pixel left too few
+    # of them: the path was not tracked at all); normals from icp_normal_neighbours neighbours;
+    # correspondence distances coarse to fine [m], iterations per distance, Tukey width [m], and the
+    # fewest source points with a correspondence (fraction) for a step to count.
     icp_stride_px: int = 4
     icp_normal_neighbours: int = 20
     icp_max_distance_m: list[float] = dataclasses.field(default_factory=lambda: [0.04, 0.015])

@@ -209,3 +209,19 @@ def test_the_history_keeps_copies_of_the_measured_pose():
         state = _apply(state, task.step(state, t, EstimateSet(), X, arrived, None))
     xs = [h[1].translation()[0] - X_BT.translation()[0] for h in state.servo.history[-3:]]
     np.testing.assert_allclose(xs, [0.0, 0.01, 0.02], atol=1e-12)
+
+
+def test_the_servo_plot_draws_errors_confidence_and_reinitialisations(tmp_path):
+    from hdlr.experiments.loggers import RunLogs
+    from hdlr.experiments.plots import plot_servo
+
+    logs = RunLogs(t=np.array([0.0, 0.1]), X_WO1_true=[X_BT, X_BT], X_WO2_true=[X_BO2, X_BO2],
+                   X_O2Hk=X_O2HK, depth_offset=0.01)
+    for k, t in enumerate(np.arange(0.0, 2.0, DT)):
+        status = "lost" if 20 <= k < 30 else "tracking"
+        logs.servo[float(t)] = (2.0 * math.exp(-t), np.array([0.01, 0.002, 0.03]) * math.exp(-t),
+                                ((1, status, 0.9, k // 20), (2, "tracking", 0.8, 1)))
+    summary = {"estimator": "network", "task_time_s": 1.9,
+               "phases": {"orientation": {"start_s": 0.0}, "position": {"start_s": 1.0}}}
+    assert plot_servo(logs, summary, tmp_path / "servo.png") == "servo.png"
+    assert (tmp_path / "servo.png").stat().st_size > 10_000

@@ -24,7 +24,7 @@ class _State:
 
 
 class VisualOdometry(LeafSystem):
-    """Frame-to-frame RGB-D odometry of the eye-in-hand camera.
+    """Keyframe RGB-D odometry of the eye-in-hand camera.
 
     .. pydrake_system::
 
@@ -38,7 +38,8 @@ class VisualOdometry(LeafSystem):
         - status
 
     Every ``period`` (30 Hz) while ``enabled`` > 0.5, one frame is tracked by
-    `hdlr.perception.odometry.odometry_step` against the last good one, with the static
+    `hdlr.perception.odometry.odometry_step` against its keyframe (by default the first frame of
+    the path: ICP on filtered depth, started from the last pose), with the static
     ``valid_mask`` (False on the tool and flange, see `hdlr.perception.tool_mask`). C0 is the
     first frame after ``enabled`` rises; a rising edge starts a new trajectory. While disabled no
     image is requested, so the camera is not rendered.

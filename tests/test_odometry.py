@@ -232,8 +232,7 @@ def test_filtered_icp_odometry_ignores_depth_noise(rendered):
     assert config.backend == "icp" and config.depth_filter == "adaptive"
     accumulator = RgbdOdometryAccumulator(scene.K, config, static_mask=mask)
     drift, rotation_drift = _drift(accumulator, poses[::2], noisy, None)
-    # Measured (bilateral 9 px / 3 cm): 0.33 mm / 0.008 deg, as on clean depth (unfiltered: 1.05 mm /
-    # 0.044 deg).
+    # Measured: 0.23 mm / 0.011 deg (unfiltered: 1.06 mm / 0.044 deg; on clean depth 0.42 mm).
     assert drift < 0.0006 and rotation_drift < 0.02, (drift, rotation_drift)
 
 

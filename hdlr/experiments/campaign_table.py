@@ -192,8 +192,9 @@ def read_campaign(folder) -> tuple[list[dict], dict]:
     if not rows:
         raise ValueError(f"campaign table: {folder} holds no cases (cases.json or cases/case_NNN.json)")
     for r in rows:  # rows from before `task_time_s`: the same definition, from their phases
-        if "task_time_s" not in r and r.get("converged") and "position" in r.get("phases", {}):
-            r["task_time_s"] = r["phases"]["position"]["end_s"]
+        position = (r.get("phases") or {}).get("position") or {}
+        if "task_time_s" not in r and r.get("converged") and "end_s" in position:
+            r["task_time_s"] = position["end_s"]
     summary = json.loads((folder / "summary.json").read_text()) if (folder / "summary.json").is_file() else {}
     header = dict(summary.get("header") or {})
     header.setdefault("sensing", ", ".join(sorted({str(r.get("sensing", "legacy")) for r in rows})))

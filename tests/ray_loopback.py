@@ -13,6 +13,7 @@ import contextlib
 import ipaddress
 import os
 import re
+import secrets
 import shutil
 import socket
 import subprocess
@@ -22,6 +23,11 @@ from pathlib import Path
 
 LOOPBACK_ONLY = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
 _TEMP_DIRS = {}  # address -> the cluster's temp dir, which names its processes
+# Ray 2.61 starts clusters with token authentication on by default (RAY_AUTH_MODE=token) and refuses
+# a head without a token. The test clusters keep it on, with one random token per test process (the
+# format of `ray get-auth-token --generate`) given to each head, its workers and this driver: one per
+# process, because the driver's token loader keeps the first token it read.
+_TOKEN = secrets.token_hex(32)
 
 
 class RayStartError(RuntimeError):
@@ -111,8 +117,9 @@ def loopback_ray_cluster(num_cpus: int = 2):
     port = _free_port()
     temp_dir = tempfile.mkdtemp(prefix="ray_", dir="/tmp")  # short: Ray's socket paths are limited
     ray = str(Path(sys.executable).with_name("ray"))
-    env = {**os.environ, **LOOPBACK_ONLY}
-    saved = {key: os.environ.get(key) for key in LOOPBACK_ONLY}
+    settings = {**LOOPBACK_ONLY, "RAY_AUTH_TOKEN": _TOKEN}
+    env = {**os.environ, **settings}
+    saved = {key: os.environ.get(key) for key in settings}
     saved_constant = ray_constants.ENABLE_RAY_CLUSTER
     address = f"127.0.0.1:{port}"
     try:
@@ -124,7 +131,7 @@ def loopback_ray_cluster(num_cpus: int = 2):
         except (OSError, subprocess.SubprocessError) as error:
             details = getattr(error, "stderr", None) or ""
             raise RayStartError(f"ray start --head failed: {error} {details.strip()[-2000:]}") from error
-        os.environ.update(LOOPBACK_ONLY)
+        os.environ.update(settings)
         ray_constants.ENABLE_RAY_CLUSTER = False  # read when this process resolves its own address
         _TEMP_DIRS[address] = temp_dir
         yield address

@@ -146,7 +146,8 @@ def capture_view(pipeline: Pipeline, context, logs: RunLogs, label: str) -> None
     """Stores the pose camera's colour image with the latest accepted raw estimates (the
     filtered ones lag a moving camera) under `label`, for the montage. The image is the one the
     estimator reads (the sensor-modelled, rectified stream, whose intrinsics `pose_view_K`
-    gives), so that the estimates project onto it."""
+    gives), so that the estimates project onto it. A dropped frame stores nothing (found by
+    notebook 05: the final view fell on a dropped frame and cvtColor refused the empty image)."""
     checker, stream = pipeline.checker, getattr(pipeline.vision, "pose_stream", None)
     if stream is not None:
         system, port = stream.rectifier, stream.color_output
@@ -155,7 +156,10 @@ def capture_view(pipeline: Pipeline, context, logs: RunLogs, label: str) -> None
         port = system.color_image_output_port()
     import cv2
 
-    rgb = cv2.cvtColor(port.Eval(system.GetMyContextFromRoot(context)).data, cv2.COLOR_RGBA2RGB)
+    rgba = port.Eval(system.GetMyContextFromRoot(context)).data
+    if rgba.size == 0:  # a dropped frame (sensing.*.timing): no view to store at this instant
+        return
+    rgb = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)
     raw = checker.estimates_output.Eval(checker.GetMyContextFromRoot(context))
     e1, e2 = raw.get(PEG_OBJ_ID), raw.get(SLAB_OBJ_ID)
     logs.images[label] = (rgb, e1.X_CO if e1.valid else None, e2.X_CO if e2.valid else None)

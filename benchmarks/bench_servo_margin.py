@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 
 from hdlr.diagrams.crane_control import make_control_diagram
@@ -61,7 +62,7 @@ def measure(scenario, f, axis, amplitude_m, amplitude_rad, cycles, warmup_s):
         s = math.sin(2 * math.pi * f * t)
         if direction is not None:
             return RigidTransform(X0.rotation(), X0.translation() + amplitude_m * s * np.asarray(direction))
-        turn = RotationMatrix(so3_exp_axis(tool_axis, amplitude_rad * s))
+        turn = RotationMatrix(AngleAxis(amplitude_rad * s, np.asarray(tool_axis, float)))
         return RigidTransform(X0.rotation() @ turn, X0.translation())
 
     times = np.arange(0.0, end, period)
@@ -91,11 +92,6 @@ def measure(scenario, f, axis, amplitude_m, amplitude_rad, cycles, warmup_s):
         scale = amplitude_rad
     h_b = math.sqrt(sum(fit_amplitude(t[keep], b[keep, i], f) ** 2 for i in range(3)))
     return h_b / scale, fit_amplitude(t[keep], y[keep], f) / scale
-
-
-def so3_exp_axis(axis, angle):
-    from pydrake.common.eigen_geometry import AngleAxis
-    return AngleAxis(angle, np.asarray(axis, float) / np.linalg.norm(axis))
 
 
 def main():

@@ -9,7 +9,7 @@ OUT ?= out/demo
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	@# open3d needs libusb at import time.
 	@if ! ldconfig -p | grep -q libusb-1.0.so.0; then \
 		(apt-get update -qq && apt-get install -y -qq libusb-1.0-0) || \
@@ -20,8 +20,8 @@ $(STAMP): pyproject.toml
 		echo "warning: could not install xvfb (the GL renderer needs it; VTK, the default, does not)"; fi
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -c constraints.txt torch==2.13.0
+	$(BIN)/pip install -q -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 demo: install
@@ -29,7 +29,7 @@ demo: install
 
 test: install
 	$(BIN)/ruff check hdlr tests benchmarks
-	$(BIN)/python -m pytest -q tests --nbmake --nbmake-timeout=900 notebooks
+	$(BIN)/python -m pytest -q -n 2 notebooks tests --nbmake --nbmake-timeout=900
 
 lint: install
 	$(BIN)/ruff check hdlr tests benchmarks

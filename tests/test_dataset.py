@@ -349,12 +349,16 @@ def test_a_failed_write_fails_the_chunk_without_a_marker(tmp_path, monkeypatch):
 # realistic images' full masks and cam_K too; scene_gt.json (the poses) did not, and the ideal dataset's
 # masks and scene_camera.json are the pre-change bytes (checked file by file against the generator
 # before the change).
-# The pixels depend on the renderer (Drake's VTK on Mesa's llvmpipe here): after a renderer
-# upgrade, regenerate them and say so in the commit.
+# The pixels depend on the renderer (Drake's VTK on Mesa's llvmpipe here) and on the installed
+# packages: after an upgrade, regenerate them and say so in the commit. Session 7: tiny_ideal
+# regenerated. The packages were unpinned then, and a fresh venv of new releases (the code of a
+# commit that had passed, 2dce593, run unchanged) gave other ideal bytes and the same realistic ones;
+# opencv 5.0/5.1 and numpy 2.2/2.3/2.4 each give the new bytes, the package was not found. Since
+# then make install pins every package (constraints.txt).
 MIXED = DatasetConfig(images=6, seed=7, width=160, height=120, images_per_chunk=3, images_per_setting=3,
                       approach_probability=0.5)
 PINNED = {
-    "tiny_ideal": ("fdd336f5ba6dde509b2e86f90dd17c10379e8303b4f39b21f48b204463e68a83", replace(TINY, sensing="ideal")),
+    "tiny_ideal": ("13b394c1ccdd60e39632c85236b155784ec368ff0fef4cb6a209fb71516a61a3", replace(TINY, sensing="ideal")),
     "mixed": ("e9c4e073330323d9a2be911519feaf814532b5b2a73b9f449241782a893e0431", MIXED),  # realistic
 }
 

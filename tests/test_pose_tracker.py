@@ -110,41 +110,6 @@ def test_offer_replaces_only_a_worse_track():
     assert taken and fresh.status == "tracking"
 
 
-def test_a_periodic_offer_far_from_the_track_waits_for_the_gates_patience():
-    """A better-supported network pose 8 mm from a tracking slab is refused twice (gate 5 mm) and
-    taken the third time in a row; one within the gate is taken at once; patience counts only
-    consecutive disagreements."""
-    import dataclasses
-
-    poses, images = _sequence()
-    config = PoseTrackerConfig()
-    assert config.reinit_gate_mm == 5.0 and config.reinit_gate_patience == 3
-    tracker = ContourTracker(2, config)
-    truth = poses[0][2]
-    start = tracker.reinitialize(tracker.initial(), truth[0], truth[1] + [8.0, 0.0, 0.0])
-    track = dataclasses.replace(start, confidence=0.05)  # a weak, drifted track
-    for refusal in (1, 2):
-        track, taken = tracker.offer(track, *truth, images[0], K)
-        assert not taken and track.gated_offers == refusal
-        assert np.allclose(track.t_CO_mm, truth[1] + [8.0, 0.0, 0.0])
-    track, taken = tracker.offer(track, *truth, images[0], K)
-    assert taken and track.gated_offers == 0
-    assert np.linalg.norm(track.t_CO_mm - truth[1]) < 2.0
-    near = dataclasses.replace(tracker.reinitialize(tracker.initial(), truth[0], truth[1] + [2.0, 0.0, 0.0]),
-                               confidence=0.05, gated_offers=2)
-    taken_near = tracker.offer(near, *truth, images[0], K)
-    assert taken_near[1] and taken_near[0].gated_offers == 0
-    # A step keeps the count; an agreeing but weaker offer resets it.
-    stepped = tracker.step(dataclasses.replace(start, gated_offers=2), images[0], K)
-    assert stepped.gated_offers == 2
-    strong = dataclasses.replace(tracker.reinitialize(tracker.initial(), *truth), confidence=1.0, gated_offers=2)
-    kept, taken = tracker.offer(strong, *truth, images[0], K)
-    assert not taken and kept.gated_offers == 0 and kept.confidence == 1.0
-    # Without the gate the far offer is taken at once.
-    ungated = ContourTracker(2, dataclasses.replace(config, reinit_gate_mm=0.0))
-    assert ungated.offer(dataclasses.replace(start, confidence=0.05), *truth, images[0], K)[1]
-
-
 def test_step_towards_is_bounded():
     R0, t0 = np.eye(3), np.zeros(3)
     R1, t1 = rotation([0.0, 0.0, math.radians(10.0)]), np.array([30.0, 40.0, 0.0])

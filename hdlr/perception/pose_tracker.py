@@ -57,14 +57,6 @@ class PoseTrackerConfig:
     # (coasting): frame-to-frame motion of the camera is far smaller.
     max_frame_motion_mm: float = 30.0
     max_frame_motion_deg: float = 5.0
-    # A periodic offer of the network (while tracking) is taken only within this distance of the
-    # tracked pose (mm), unless the network has disagreed by more, with better support, on this
-    # many offers in a row (then it is taken: the track itself has drifted). Measured under
-    # realistic sensing: near the hole a peg estimate ~10 mm off the (right) track won on support,
-    # and the servo's goal moved 10 mm and back. Drift between two offers (2 s) is far below it.
-    # 0 turns the gate off.
-    reinit_gate_mm: float = 5.0
-    reinit_gate_patience: int = 3
     # Mask the other tracked objects' predicted silhouettes (those nearer the camera) out of the
     # matching, so that the held peg's contour does not pull the slab.
     mask_occluders: bool = True
@@ -87,7 +79,6 @@ class TrackedPose:
     coast_frames: int = 0  # consecutive frames without confirmation
     frames: int = 0  # frames tracked since the last (re-)initialisation
     reason: str = ""  # why the latest frame did not confirm the pose, '' if it did
-    gated_offers: int = 0  # consecutive better-supported network offers refused by the gate
 
     def __deepcopy__(self, memo):
         return self  # immutable: arrays are replaced, never written
@@ -193,20 +184,13 @@ class ContourTracker:
         """(track, taken): a pose from the network estimator offered for re-initialisation. Taken
         outright when the track is not tracking; while tracking, only when its edge support on this
         image beats the track's latest confidence (so a periodic offer bounds drift without
-        replacing a better track), and lies within `reinit_gate_mm` of the track or has been
-        refused by that gate `reinit_gate_patience` - 1 times in a row (the returned track counts)."""
+        replacing a better track)."""
         if track.status != "tracking":
             return self.reinitialize(track, R_CO, t_CO_mm), True
-        cfg = self.config
         R, t, support, reason = self.measure(np.asarray(R_CO, float), np.asarray(t_CO_mm, float).reshape(3),
                                              image, K, occluders)
-        if reason:
+        if reason or support <= track.confidence:
             return track, False
-        disagrees = cfg.reinit_gate_mm > 0 and float(np.linalg.norm(t - track.t_CO_mm)) > cfg.reinit_gate_mm
-        if support <= track.confidence:
-            return (track if disagrees or not track.gated_offers else dataclasses.replace(track, gated_offers=0)), False
-        if disagrees and track.gated_offers + 1 < cfg.reinit_gate_patience:
-            return dataclasses.replace(track, gated_offers=track.gated_offers + 1), False
         return self.reinitialize(track, R, t), True
 
     def step(self, track: TrackedPose, image: np.ndarray, K: np.ndarray, occluders=()) -> TrackedPose:
@@ -233,7 +217,7 @@ class ContourTracker:
                                        frames=track.frames + 1, reason=reason, R_published=Rp,
                                        t_published_mm=tp)
         Rp, tp = step_towards(track.R_published, track.t_published_mm, R, t, cfg.max_step_mm, cfg.max_step_deg)
-        return TrackedPose(self.obj_id, "tracking", R, t, Rp, tp, support, 0, track.frames + 1, "", track.gated_offers)
+        return TrackedPose(self.obj_id, "tracking", R, t, Rp, tp, support, 0, track.frames + 1, "")
 
     def measure(self, R0, t0, image, K, occluders=()):
         """(R, t mm, support, reason) of the edge refinement from (R0, t0) on the ROI; reason '' if usable."""

@@ -106,9 +106,10 @@ class PoseTracker(LeafSystem):
             X = estimate.X_CO
             track, taken = self._trackers[obj_id].offer(track, X.rotation().matrix(), X.translation() * 1000.0,
                                                         image, self._K)
-            tracks[obj_id], last_reinit[k] = track, now  # declined: the next offer is a period later
             if taken:
-                counts[k] += 1
+                tracks[obj_id], last_reinit[k], counts[k] = track, now, counts[k] + 1
+            else:
+                last_reinit[k] = now  # offered and declined: the next offer is a period later
         if image is not None:
             tracks = track_objects(self._trackers, tracks, image, self._K)
         else:  # a dropped frame: every track coasts one frame

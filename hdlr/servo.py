@@ -67,6 +67,13 @@ class ServoConfig:
     approach_standoff: float = 0.015
     # The encoders' poses kept for latency compensation (s).
     history_s: float = 1.0
+    # The position phase converges only once the network's filtered estimates of an image taken
+    # after the hold began put the peg tip within this lateral distance (m, in the hole's plane)
+    # of where the tracker puts it; a larger disagreement restarts the hold. A gross-error check of
+    # the tracker: above the networks' own lateral error (3.5 mm at most on the realistic test
+    # campaign, 4 mm in the default servo case's final hold), below the hole's 8 mm clearance.
+    # Measured: a tracked peg drifted 16 mm near the hole and the servo converged on it. 0: off.
+    confirm_lateral_m: float = 0.005
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,6 +90,26 @@ class ServoState:
 
     def __deepcopy__(self, memo):
         return self  # immutable
+
+
+@dataclasses.dataclass(frozen=True)
+class ServoInputs:
+    """What VisualServo hands its task every update: the tracker's newest frame and the network's
+    filtered estimates (None where they are not wired)."""
+
+    tracked: object  # EstimateSet of TrackedEstimate
+    network: object | None = None  # EstimateSet of the GMA-filtered network estimates
+
+
+def network_disagreement(X_CO1_tracked: RigidTransform, X_CO2_tracked: RigidTransform, X_CO1_network: RigidTransform,
+                         X_CO2_network: RigidTransform, X_O2Hk: RigidTransform) -> float:
+    """The lateral distance (m, in hole k's plane) between where the tracker and where the network put
+    the peg tip relative to the hole. The two may come from different images: the peg's position
+    relative to the slab does not depend on where the camera is, only on how the crane moved the peg."""
+    d_C = (alignment.position_error_C(X_CO1_network, X_CO2_network, X_O2Hk, 0.0)
+           - alignment.position_error_C(X_CO1_tracked, X_CO2_tracked, X_O2Hk, 0.0))
+    d_H = alignment.error_in_hole_frame(X_CO2_tracked, X_O2Hk, d_C)
+    return float(np.hypot(d_H[0], d_H[1]))
 
 
 def pose_at(history: tuple, t: float) -> RigidTransform | None:

@@ -28,6 +28,9 @@ class ServoTask(LookThenMove):
     """Servos orientation, runs the calibration path, servos position, holds (see VisualServo)."""
 
     def _step(self, s, t, estimates, X_BT, goal_status, calibration) -> SequencerState:
+        network = None
+        if isinstance(estimates, servo.ServoInputs):
+            estimates, network = estimates.tracked, estimates.network
         s = self._remember(s, t, X_BT)
         if s.status.step == "servo":
             c = self.config
@@ -35,7 +38,7 @@ class ServoTask(LookThenMove):
                 return self._abort(s, t, "non-finite X_BT_measured: holding")
             if t > c.task_timeout_s:
                 return self._abort(s, t, f"task timeout: not finished after {c.task_timeout_s:g} s")
-            return self._servo(s, t, estimates, X_BT, goal_status)
+            return self._servo(s, t, estimates, X_BT, goal_status, network)
         new = super()._step(s, t, estimates, X_BT, goal_status, calibration)
         if new.status.step in ("settling", "looking") and not new.status.finished \
                 and new.status.phase in ("orientation", "position") \
@@ -63,7 +66,7 @@ class ServoTask(LookThenMove):
         return self._status(s, step="servo", note="", commands=_add(s.status.commands, phase, 1),
                             command_times=s.status.command_times + ((phase, t),))
 
-    def _servo(self, s, t, estimates, X_BT, goal_status):
+    def _servo(self, s, t, estimates, X_BT, goal_status, network=None):
         c, sc = self.config, self.config.servo
         if goal_status.rejected > s.goal.rejected_at_send:
             return self._abort(s, t, f"goal rejected by the trajectory: {goal_status.last_rejection}")
@@ -99,7 +102,7 @@ class ServoTask(LookThenMove):
         if servo.moved_beyond(s.goal.X_BT_ref, v.goal, sc.deadband_m, sc.deadband_deg):
             ref = servo.step_towards(s.goal.X_BT_ref, v.goal, sc.max_step_m, sc.max_step_deg)
             s = dataclasses.replace(s, goal=dataclasses.replace(s.goal, X_BT_ref=ref))
-        return self._check_convergence(s, t, X_BT, slab.X_CO, goal_status)
+        return self._check_convergence(s, t, X_BT, peg.X_CO, slab.X_CO, network)
 
     def _frame_goal(self, s, X_image, X_CO1, X_CO2):
         c = self.config
@@ -117,7 +120,7 @@ class ServoTask(LookThenMove):
         reason = self._refusal(goal, s.servo.sent)
         return f"servo goal beyond one command's limits from the phase start: {reason}" if reason else ""
 
-    def _check_convergence(self, s, t, X_BT, X_CO2, goal_status):
+    def _check_convergence(self, s, t, X_BT, X_CO1, X_CO2, network=None):
         c, sc, v = self.config, self.config.servo, s.servo
         phase = s.status.phase
         if phase == "orientation":
@@ -132,10 +135,33 @@ class ServoTask(LookThenMove):
             since = v.converged_since if math.isfinite(v.converged_since) else t
             s = dataclasses.replace(s, servo=dataclasses.replace(v, converged_since=since))
             if t - since >= sc.converge_hold_s:
-                return self._converged(s, t, X_BT)
+                if phase == "orientation":
+                    return self._converged(s, t, X_BT)
+                why = self._unconfirmed(X_CO1, X_CO2, network, since)
+                if not why:
+                    return self._converged(s, t, X_BT)
+                if why.startswith("network disagrees"):  # hold again, on frames after this one
+                    s = dataclasses.replace(s, servo=dataclasses.replace(s.servo, converged_since=math.nan))
+                note = f"converged on the tracker; {why}"
+                s = s if note == s.status.note else self._status(s, note=note)
         elif math.isfinite(v.converged_since):
             s = dataclasses.replace(s, servo=dataclasses.replace(v, converged_since=math.nan))
         return self._phase_timeout(s, t, X_BT)
+
+    def _unconfirmed(self, X_CO1, X_CO2, network, since: float) -> str:
+        """Why the network does not (yet) confirm the tracker's converged position ('' if it does):
+        its filtered estimates of both objects, of images taken since `since`, must put the peg tip
+        within `servo.confirm_lateral_m` of the tracker's, laterally."""
+        limit = self.config.servo.confirm_lateral_m
+        if network is None or not limit > 0:
+            return ""
+        peg, slab = network.get(self.peg), network.get(self.slab)
+        if not (peg.valid and slab.valid and peg.stamp >= since and slab.stamp >= since):
+            return "waiting for the network's estimates to confirm it"
+        lateral = servo.network_disagreement(X_CO1, X_CO2, peg.X_CO, slab.X_CO, self.X_O2Hk)
+        if lateral > limit:
+            return f"network disagrees by {1e3 * lateral:.1f} mm > {1e3 * limit:g} mm laterally"
+        return ""
 
     def _converged(self, s, t, X_BT):
         if s.status.phase == "orientation":

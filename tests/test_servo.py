@@ -13,7 +13,14 @@ from hdlr.calibration.path import CalibrationPathConfig, CalibrationPathExecutor
 from hdlr.kinematics import rotation_angle
 from hdlr.sequencing import GoalCommand, Look, SequencerConfig, SequencerState
 from hdlr.servo_task import ServoTask
-from hdlr.systems.messages import CalibrationPathStatus, EstimateSet, GoalStatus, SequencerStatus, TrackedEstimate
+from hdlr.systems.messages import (
+    CalibrationPathStatus,
+    EstimateSet,
+    GoalStatus,
+    ObjectEstimate,
+    SequencerStatus,
+    TrackedEstimate,
+)
 
 X_BT = RigidTransform(RollPitchYaw(np.radians([-90, 0, -90])), [4.5, 0.0, 1.5])
 X_O2HK = RigidTransform([0.09, 0.07, 0.0])
@@ -184,6 +191,68 @@ def test_the_orientation_servo_converges_into_the_calibration_path():
     assert state.status.phase == "calibration" and state.status.step == "path"
     assert t - 3 * DT >= CONFIG.servo.converge_hold_s - 1e-9
     assert state.status.orientation_error_deg < CONFIG.orientation_tolerance_deg
+
+
+def _positioning(task, state):
+    """The task moved on to the position servo (calibrated: the camera is the tool frame here)."""
+    from types import SimpleNamespace
+
+    t = state.servo.history[-1][0]
+    status = dataclasses.replace(state.status, phase="position", calibration=SimpleNamespace(R_BC=X_BT.rotation()),
+                                 phase_start=state.status.phase_start + (("position", t),))
+    v = dataclasses.replace(state.servo, goal=None, converged_since=math.nan, sent=state.goal.X_BT_ref)
+    return dataclasses.replace(state, status=status, servo=v), t
+
+
+def _over_the_hole(lateral_m=0.0):
+    """The peg tip at hole k's target (z_o in front of it), `lateral_m` off along the hole's x."""
+    X_CHk = _seen(X_BT) @ X_O2HK
+    p = X_CHk.translation() - CONFIG.depth_offset * X_CHk.rotation().col(2) + lateral_m * X_CHk.rotation().col(0)
+    return RigidTransform(X_CO1.rotation(), p)
+
+
+def _inputs(stamp, network_lateral_m=None, network_stamp=None):
+    X_CO2 = _seen(X_BT)
+    tracked = EstimateSet(stamp, stamp, "tracker", (
+        TrackedEstimate(1, _over_the_hole(), 0.9, "", stamp, 10, status="tracking"),
+        TrackedEstimate(2, X_CO2, 0.9, "", stamp, 10, status="tracking")))
+    if network_lateral_m is None:
+        return servo.ServoInputs(tracked, None)
+    n = stamp if network_stamp is None else network_stamp
+    network = EstimateSet(n, n, "network+gma", (ObjectEstimate(1, _over_the_hole(network_lateral_m), 0.9, "", n, 5),
+                                               ObjectEstimate(2, X_CO2, 0.9, "", n, 5)))
+    return servo.ServoInputs(tracked, network)
+
+
+def _run(task, state, t, until, **network):
+    arrived = GoalStatus(accepted=1, goal_time=0.0, arrival_time=0.0)
+    notes = set()
+    while not state.status.finished and t < until:
+        t += DT
+        state = _apply(state, task.step(state, t, _inputs(t - DT, **network), X_BT, arrived, None))
+        notes.add(state.status.note)
+    return state, t, notes
+
+
+def test_the_position_servo_converges_only_when_the_network_confirms_the_tracker():
+    task = _task()
+    state, t = _positioning(task, _servoing(task)[0])
+    assert CONFIG.servo.confirm_lateral_m == 0.005
+    assert servo.network_disagreement(_over_the_hole(), _seen(X_BT), _over_the_hole(0.01), _seen(X_BT),
+                                      X_O2HK) == pytest.approx(0.01)
+    # The network puts the peg 10 mm beside where the tracker does: converged on the tracker, not finished.
+    held, t_held, notes = _run(task, state, t, t + 4.0, network_lateral_m=0.01)
+    assert not held.status.finished and held.status.phase == "position"
+    assert any("network disagrees by 10.0 mm" in n for n in notes)
+    # Then it agrees (3 mm): finished, converged.
+    done, t_done, _ = _run(task, held, t_held, t_held + 2.0, network_lateral_m=0.003)
+    assert done.status.phase == "done" and done.status.converged
+    # Network estimates only of images older than the hold: it waits for a newer one.
+    waiting, _, notes = _run(task, state, t, t + 4.0, network_lateral_m=0.0, network_stamp=0.0)
+    assert not waiting.status.finished and any("waiting for the network" in n for n in notes)
+    # No network wired (or confirm_lateral_m 0): the tracker alone decides.
+    alone, _, _ = _run(task, state, t, t + 4.0)
+    assert alone.status.phase == "done" and alone.status.converged
 
 
 def test_a_goal_straying_beyond_one_commands_limits_is_refused():

@@ -203,6 +203,7 @@ def add_pipeline(builder: DiagramBuilder, scenario: Scenario, meshcat=None, esti
         builder.Connect(checker.estimates_output, tracker.initial_estimates_input)
         builder.Connect(tracker.estimates_output, sequencer.estimates_input)
         builder.Connect(sequencer.tracking_output, tracker.enabled_input)
+        builder.Connect(gma.estimates_output, sequencer.network_estimates_input)  # confirms convergence
     else:
         builder.Connect(gma.estimates_output, sequencer.estimates_input)
     builder.Connect(control.forward_kinematics.X_BT_output, sequencer.X_BT_measured_input)

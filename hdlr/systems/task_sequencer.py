@@ -105,6 +105,10 @@ class TaskSequencer(LeafSystem):
                                          self.X_BT_measured_input.Eval(context))
         self._write(state, dict(vars(default), **changes))  # every part, fresh
 
+    def _estimates(self, context):
+        """What the logic's step gets as its estimates (VisualServo adds the network's)."""
+        return self.estimates_input.Eval(context)
+
     def _update(self, context, state):
         current = self._state(context)
         if current.status.finished:
@@ -112,7 +116,7 @@ class TaskSequencer(LeafSystem):
         calibration = (self.calibration_input.Eval(context)
                        if self.calibration_input.HasValue(context) else None)
         changes = self._logic.step(
-            current, context.get_time(), self.estimates_input.Eval(context),
+            current, context.get_time(), self._estimates(context),
             self.X_BT_measured_input.Eval(context), self.goal_status_input.Eval(context),
             calibration)
         self._write(state, changes)

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from pydrake.common.value import Value
 from pydrake.math import RigidTransform
 
 from hdlr.calibration.path import CalibrationPathConfig, CalibrationSequencerConfig
 from hdlr.sequencing import SequencerConfig
+from hdlr.servo import ServoInputs
 from hdlr.servo_task import ServoTask
+from hdlr.systems.messages import EstimateSet
 from hdlr.systems.task_sequencer import TaskSequencer
 
 
@@ -21,6 +24,7 @@ class VisualServo(TaskSequencer):
         - X_BT_measured
         - goal_status
         - calibration
+        - network_estimates (optional)
         output_ports:
         - X_BT_ref
         - status
@@ -38,7 +42,10 @@ class VisualServo(TaskSequencer):
     calibration path runs as in look-then-move. ``tracking`` (1/0) asks for the tracker: off
     along the calibration path (until its last segment's streamed profile has ended), which needs
     no servo and moves the camera too far for the tracks to be worth keeping, and once the task
-    has ended. The logic is `hdlr.servo_task.ServoTask`.
+    has ended. The optional ``network_estimates`` (the GMA-filtered network estimates) confirm
+    the position phase's convergence: the servo converges on the tracker, and finishes only once
+    the network puts the peg within ``servo.confirm_lateral_m`` of it (`ServoTask._unconfirmed`).
+    The logic is `hdlr.servo_task.ServoTask`.
     """
 
     def __init__(self, config: SequencerConfig, X_O2Hk: RigidTransform, peg_id: int,
@@ -47,9 +54,15 @@ class VisualServo(TaskSequencer):
         super().__init__(config, X_O2Hk, peg_id, slab_id, path, execution, logic=ServoTask,
                          period_s=config.servo.period_s)
         self._last_segment_s = float(path.segment_durations[-1])
+        self.network_estimates_input = self.DeclareAbstractInputPort("network_estimates", Value(EstimateSet()))
         self.tracking_output = self.DeclareVectorOutputPort(
             "tracking", 1, self._calc_tracking,
             {self.abstract_state_ticket(self._status), self.abstract_state_ticket(self._path), self.time_ticket()})
+
+    def _estimates(self, context):
+        network = (self.network_estimates_input.Eval(context)
+                   if self.network_estimates_input.HasValue(context) else None)
+        return ServoInputs(self.estimates_input.Eval(context), network)
 
     def _calc_tracking(self, context, output):
         status, path = self._get(context, self._status), self._get(context, self._path)

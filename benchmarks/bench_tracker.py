@@ -1,13 +1,22 @@
-"""Accuracy and rate of the contour pose tracker (hdlr.perception.pose_tracker) on a rendered sweep.
+"""Accuracy and rate of the contour pose tracker (hdlr.perception.pose_tracker) on rendered sequences.
 
-The eye-in-hand camera sweeps sideways before the slab at 60 mm/s (2 mm and 0.05 deg of yaw per frame
-at 30 Hz), holding the peg, which sways 1.5 mm / 0.3 deg in the camera frame (the boom's bending) at
-1 Hz. Frames are ideal flat-shaded ray-cast renders of the BOP meshes (tests/flat_render.py) at
-1280x720, through the sensor model (`--sensing realistic`: lens, calibration residual, noise, motion
-blur, exposure; the tracker gets the undistorted image and the calibrated intrinsics) or not
-(`--sensing ideal`). Both objects start 9 mm / 1.4 deg off. Rate: tracking both objects per frame
-(not the render or the sensor model), one thread. Writes benchmarks/results/bench_tracker.json. Run:
-    .venv/bin/python benchmarks/bench_tracker.py [--frames 90] [--sensing realistic]
+`--scene vtk` (the default; writes benchmarks/results/bench_tracker.json): the issue's sequence. The
+closed loop's renderer (Drake's RenderEngineVtk, the dataset's room with a training-family
+appearance: lights, textures, distractors, the tool holder) at 1280x720, 30 Hz, with the camera
+moving as the loop moves it: the calibration path (quintic 50 mm along the camera's x in 2 s, then
+200 mm along its y in 4 s, the default `CalibrationPathConfig`), 0.5 s at rest, then an approach
+(quintic 120 / -60 / 150 mm in the camera frame in 5 s, towards the slab). The held peg sways
+1.5 mm / 0.3 deg at 1 Hz in the camera frame (the boom's bending). The start (camera, slab, peg) is
+the dataset's pose sampler's first look view from `--seed` whose slab stays in the image along the
+whole motion. Each frame goes through the camera sensor model (`--sensing`; one sensor case for the
+whole sequence: lens, calibration residual, exposure, bias; per frame noise and motion blur from
+the camera's velocity), undistorted with the calibrated intrinsics, which the tracker uses.
+`--scene flat` (writes bench_tracker_flat.json): the earlier stand-in, a sideways sweep before the
+slab on flat-shaded ray casts of the BOP meshes (tests/flat_render.py): the eye-in-hand camera
+sweeps at 60 mm/s (2 mm and 0.05 deg of yaw per frame), the peg sways as above.
+Both objects start 9 mm / 1.4 deg off. Rate: tracking both objects per frame (not the render or the
+sensor model), one thread. Run:
+    .venv/bin/python benchmarks/bench_tracker.py [--scene vtk|flat] [--sensing realistic|ideal]
 """
 
 import os
@@ -72,6 +81,83 @@ def camera_images(poses, sensing: str, seed: int):
     return images, K_used
 
 
+PATH_MM = ((np.array([50.0, 0.0, 0.0]), 2.0), (np.array([0.0, 200.0, 0.0]), 4.0), (np.zeros(3), 0.5),
+           (np.array([120.0, -60.0, 150.0]), 5.0))  # camera-frame displacement, duration (s)
+
+
+def camera_path(frames_per_s: float = FPS):
+    """(offsets (N, 3) mm, velocities (N, 3) mm/s) of the camera in its start frame, per frame."""
+    from hdlr.trajectories import quintic_time_scaling
+
+    offsets, start = [], np.zeros(3)
+    for displacement, duration in PATH_MM:
+        for k in range(int(round(duration * frames_per_s))):
+            offsets.append(start + displacement * float(quintic_time_scaling(k / (duration * frames_per_s))))
+        start = start + displacement
+    offsets.append(start)
+    offsets = np.array(offsets)
+    return offsets, np.gradient(offsets, 1.0 / frames_per_s, axis=0)
+
+
+def vtk_sequence(sensing: str, seed: int):
+    """(poses, images, K the tracker uses, scene note) of the VTK sequence: poses[k][i] = (R, t mm) of
+    object i in the true camera at frame k."""
+    import tempfile
+    from dataclasses import replace
+
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    from hdlr.diagrams.render_scene import bare_object_meshes, dataset_camera, make_render_scene, render_camera
+    from hdlr.experiments.dataset import _load_models
+    from hdlr.models.objects import PEG_OBJ_ID, SLAB_OBJ_ID
+    from hdlr.perception.dataset_config import DatasetConfig
+    from hdlr.perception.pose_sampling import sample_distractor_pose, sample_poses
+    from hdlr.perception.sensor_lens import remap_undistorted, render_margin_px, undistortion_maps
+    from hdlr.perception.sensor_model import SensorModel, sensor_preset
+
+    config = replace(DatasetConfig(), seed=seed, sensing=sensing, approach_probability=0.0)
+    camera = dataset_camera(config)
+    K_true = camera.K()
+    sensor_config = sensor_preset(sensing)
+    margin = render_margin_px(K_true, sensor_config.lens.distortion(), camera.width, camera.height)
+    model = SensorModel(sensor_config, K_true, camera.width, camera.height, np.random.default_rng([seed, 1]), margin)
+    K_used, distortion = model.case.K_calibrated, model.case.distortion_calibrated
+    maps = undistortion_maps(K_used, distortion, camera.width, camera.height)
+    vertices = {i: v / 1000.0 for i, (v, _) in _load_models().items()}
+    offsets, velocities = camera_path()
+    generator = np.random.default_rng([seed, 0])
+    for _ in range(200):  # the first look view whose slab stays in the image along the whole path
+        X_WC0, X_WO2, X_CO1 = sample_poses(config, camera, generator, vertices[PEG_OBJ_ID], vertices[SLAB_OBJ_ID])
+        X_C0O2 = X_WC0.inverse() @ X_WO2
+        centre = X_C0O2.translation()[None, :] - offsets / 1000.0  # slab centre in the moving camera
+        uv = (centre @ K_true.T)[:, :2] / centre[:, 2:3]
+        inside = (uv[:, 0] > 80) & (uv[:, 0] < camera.width - 80) & (uv[:, 1] > 80) & (uv[:, 1] < camera.height - 80)
+        if np.all(inside) and np.all(centre[:, 2] > 0.5):
+            break
+    else:
+        raise RuntimeError("no start keeps the slab in view along the path")
+    with tempfile.TemporaryDirectory(prefix="hdlr_bench_tracker_") as tmp:
+        folder = pathlib.Path(tmp)
+        scene = make_render_scene(config, render_camera(camera, model.render_size, model.K_render), generator,
+                                  folder, "bench", bare_object_meshes(folder))
+        X_WD = [sample_distractor_pose(generator, X_WC0, X_WO2) for _ in scene.distractor_bodies]
+        poses, images = [], []
+        for k, (offset, velocity) in enumerate(zip(offsets, velocities)):
+            X_WC = X_WC0 @ RigidTransform(offset / 1000.0)
+            phase = 2 * math.pi * k / FPS  # 1 Hz sway of the held peg
+            sway = RotationMatrix.MakeXRotation(math.radians(0.3) * math.sin(phase))
+            X_CO1k = RigidTransform(X_CO1.rotation() @ sway, X_CO1.translation() + [1.5e-3 * math.sin(phase), 0.0, 0.0])
+            rgb, depth, _ = scene.render(X_WC, X_WO2, X_CO1k, X_WD)
+            V_WC_C = np.array([0.0, 0.0, 0.0, *(velocity / 1000.0)])
+            color, _ = model.apply(rgb, depth, generator=np.random.default_rng([seed, 2, k]), V_WC_C=V_WC_C)
+            images.append(remap_undistorted(color, maps))
+            X_CO2 = X_WC.inverse() @ X_WO2
+            poses.append({i: (X.rotation().matrix(), 1000.0 * X.translation()) for i, X in ((1, X_CO1k), (2, X_CO2))})
+    note = (f"slab at {1000 * X_C0O2.translation()[2]:.0f} mm, peg at {1000 * X_CO1.translation()[2]:.0f} mm "
+            "from the camera at the start")
+    return poses, images, K_used, note
+
+
 def errors(obj_id, R, t, truth):
     R_true, t_true = truth
     if obj_id == 1:  # symmetric about its axis: the axes' angle
@@ -83,16 +169,31 @@ def errors(obj_id, R, t, truth):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=90)
+    parser.add_argument("--scene", default="vtk", choices=["vtk", "flat"])
+    parser.add_argument("--frames", type=int, default=90, help="frames of the flat sweep (vtk: the path's)")
     parser.add_argument("--sensing", default="realistic", choices=["ideal", "realistic"])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--settle-frames", type=int, default=5, help="frames left out of the medians")
-    parser.add_argument("--out", default=str(ROOT / "benchmarks/results/bench_tracker.json"))
+    parser.add_argument("--out", default=None, help="default: benchmarks/results/bench_tracker[_flat].json")
     args = parser.parse_args()
+    if args.out is None:
+        args.out = str(ROOT / "benchmarks/results" / ("bench_tracker.json" if args.scene == "vtk"
+                                                       else "bench_tracker_flat.json"))
     cv2.setNumThreads(1)
-    poses = sequence(args.frames)
     started = time.perf_counter()
-    images, K_used = camera_images(poses, args.sensing, args.seed)
+    if args.scene == "vtk":
+        poses, images, K_used, start_note = vtk_sequence(args.sensing, args.seed)
+        args.frames = len(images)
+        renderer = "Drake RenderEngineVtk, the dataset's room and a training-family appearance"
+        motion = ("calibration path (50 mm in x in 2 s, 200 mm in y in 4 s, quintic), 0.5 s rest, approach "
+                  f"(120 / -60 / 150 mm in 5 s, quintic), camera frame; {start_note}; peg swaying 1.5 mm / 0.3 deg "
+                  "at 1 Hz")
+    else:
+        poses = sequence(args.frames)
+        images, K_used = camera_images(poses, args.sensing, args.seed)
+        renderer = "flat-shaded ray cast of the BOP meshes (tests/flat_render.py)"
+        motion = ("camera sweep 60 mm/s lateral, 9 mm/s vertical, 1.5 deg/s yaw before the slab at 0.9 m; "
+                  "peg held at 0.46 m, swaying 1.5 mm / 0.3 deg at 1 Hz")
     render_s = time.perf_counter() - started
     config = PoseTrackerConfig()
     trackers = {i: ContourTracker(i, config) for i in (1, 2)}
@@ -128,12 +229,12 @@ def main():
                      "machine with two cores busy: a lower bound",
         "frame_time_ms": {"median": 1000 * float(np.median(per_frame)),
                           "p90": 1000 * float(np.percentile(per_frame, 90)), "max": 1000 * float(np.max(per_frame))},
-        "resolution": f"{W}x{H} stream, ROI around the predicted silhouette at scale {config.scale}",
+        "resolution": f"{images[0].shape[1]}x{images[0].shape[0]} stream, ROI around the predicted silhouette "
+                      f"at scale {config.scale}",
         "sensing": args.sensing,
-        "renderer": "flat-shaded ray cast of the BOP meshes (tests/flat_render.py)",
+        "scene": args.scene, "renderer": renderer, "seed": args.seed,
         "frames": args.frames, "settle_frames": args.settle_frames, "fps": FPS,
-        "motion": "camera sweep 60 mm/s lateral, 9 mm/s vertical, 1.5 deg/s yaw before the slab at 0.9 m; "
-                  "peg held at 0.46 m, swaying 1.5 mm / 0.3 deg at 1 Hz",
+        "motion": motion,
         "start_error": "9 mm, 1.4 deg on both objects",
         "render_s": render_s,
         "commit": commit, "machine": platform.node(), "per_frame": rows,
@@ -141,7 +242,8 @@ def main():
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
-    print(f"tracker ({args.sensing}, {args.frames} frames): {result['rate_hz']:.1f} Hz (both objects, one thread), "
+    print(f"tracker ({args.scene}, {args.sensing}, {args.frames} frames): {result['rate_hz']:.1f} Hz "
+          "(both objects, one thread), "
           f"median error {result['median_error_mm']:.3f} mm / {result['median_error_deg']:.3f} deg")
     for name, o in per_object.items():
         print(f"  {name}: median {o['median_error_mm']:.3f} mm / {o['median_error_deg']:.3f} deg, max "

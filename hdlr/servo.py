@@ -72,7 +72,7 @@ class ServoConfig:
     # of where the tracker puts it; a larger disagreement restarts the hold. A gross-error check of
     # the tracker: above the networks' own lateral error (3.5 mm at most on the realistic test
     # campaign, 4 mm in the default servo case's final hold), below the hole's 8 mm clearance.
-    # Measured: a tracked peg drifted 16 mm near the hole and the servo converged on it. 0: off.
+    # Measured: a tracked peg ended 16 mm off near the hole and the servo converged on it. 0: off.
     confirm_lateral_m: float = 0.005
 
 

@@ -108,7 +108,7 @@ def vtk_sequence(sensing: str, seed: int):
     from pydrake.math import RigidTransform, RotationMatrix
 
     from hdlr.diagrams.render_scene import bare_object_meshes, dataset_camera, make_render_scene, render_camera
-    from hdlr.experiments.dataset import _load_models
+    from hdlr.experiments.dataset import load_object_models
     from hdlr.models.objects import PEG_OBJ_ID, SLAB_OBJ_ID
     from hdlr.perception.dataset_config import DatasetConfig
     from hdlr.perception.pose_sampling import sample_distractor_pose, sample_poses
@@ -123,7 +123,7 @@ def vtk_sequence(sensing: str, seed: int):
     model = SensorModel(sensor_config, K_true, camera.width, camera.height, np.random.default_rng([seed, 1]), margin)
     K_used, distortion = model.case.K_calibrated, model.case.distortion_calibrated
     maps = undistortion_maps(K_used, distortion, camera.width, camera.height)
-    vertices = {i: v / 1000.0 for i, (v, _) in _load_models().items()}
+    vertices = {i: v / 1000.0 for i, (v, _) in load_object_models().items()}
     offsets, velocities = camera_path()
     generator = np.random.default_rng([seed, 0])
     for _ in range(200):  # the first look view whose slab stays in the image along the whole path

@@ -137,10 +137,10 @@ class ServoTask(LookThenMove):
             if t - since >= sc.converge_hold_s:
                 if phase == "orientation":
                     return self._converged(s, t, X_BT)
-                why = self._unconfirmed(X_CO1, X_CO2, network, since)
+                why, disagrees = self._unconfirmed(X_CO1, X_CO2, network, since)
                 if not why:
                     return self._converged(s, t, X_BT)
-                if why.startswith("network disagrees"):  # hold again, on frames after this one
+                if disagrees:  # hold again, on frames after this one
                     s = dataclasses.replace(s, servo=dataclasses.replace(s.servo, converged_since=math.nan))
                 note = f"converged on the tracker; {why}"
                 s = s if note == s.status.note else self._status(s, note=note)
@@ -148,20 +148,21 @@ class ServoTask(LookThenMove):
             s = dataclasses.replace(s, servo=dataclasses.replace(v, converged_since=math.nan))
         return self._phase_timeout(s, t, X_BT)
 
-    def _unconfirmed(self, X_CO1, X_CO2, network, since: float) -> str:
-        """Why the network does not (yet) confirm the tracker's converged position ('' if it does):
-        its filtered estimates of both objects, of images taken since `since`, must put the peg tip
-        within `servo.confirm_lateral_m` of the tracker's, laterally."""
+    def _unconfirmed(self, X_CO1, X_CO2, network, since: float) -> tuple[str, bool]:
+        """(why the network does not (yet) confirm the tracker's converged position, '' if it does;
+        whether it disagrees rather than not having looked yet): its filtered estimates of both
+        objects, of images taken since `since`, must put the peg tip within
+        `servo.confirm_lateral_m` of the tracker's, laterally."""
         limit = self.config.servo.confirm_lateral_m
         if network is None or not limit > 0:
-            return ""
+            return "", False
         peg, slab = network.get(self.peg), network.get(self.slab)
         if not (peg.valid and slab.valid and peg.stamp >= since and slab.stamp >= since):
-            return "waiting for the network's estimates to confirm it"
+            return "waiting for the network's estimates to confirm it", False
         lateral = servo.network_disagreement(X_CO1, X_CO2, peg.X_CO, slab.X_CO, self.X_O2Hk)
         if lateral > limit:
-            return f"network disagrees by {1e3 * lateral:.1f} mm > {1e3 * limit:g} mm laterally"
-        return ""
+            return f"network disagrees by {1e3 * lateral:.1f} mm > {1e3 * limit:g} mm laterally", True
+        return "", False
 
     def _converged(self, s, t, X_BT):
         if s.status.phase == "orientation":

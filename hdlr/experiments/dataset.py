@@ -70,7 +70,7 @@ def _image_sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _load_models() -> dict:
+def load_object_models() -> dict:
     """{obj_id: (vertices in mm, faces)} of the peg and the slab."""
     return {obj_id: bop.load_ply(BOP_MODELS_DIR / f"obj_{obj_id:06d}.ply") for obj_id in (PEG_OBJ_ID, SLAB_OBJ_ID)}
 
@@ -128,7 +128,7 @@ def render_chunk(config: DatasetConfig, chunk_index: int, chunk_dir: Path) -> di
     chunk_dir = Path(chunk_dir)
     for sub in ("rgb", "depth", "mask", "mask_visib"):
         (chunk_dir / sub).mkdir(parents=True, exist_ok=True)
-    models = _load_models()
+    models = load_object_models()
     vertices_m = {obj_id: v / 1000.0 for obj_id, (v, _) in models.items()}
     scene_camera, scene_gt, scene_gt_info, checksums = {}, {}, {}, {}
 
@@ -280,7 +280,7 @@ def generate_dataset(
         ensure_display()  # before the workers start: they render on this process's display
     camera = dataset_camera(config)
     # Pre-flight: constraints that admit no pose are an error now, not a failed chunk later.
-    vertices_m = {obj_id: v / 1000.0 for obj_id, (v, _) in _load_models().items()}
+    vertices_m = {obj_id: v / 1000.0 for obj_id, (v, _) in load_object_models().items()}
     sample_poses(config, camera, np.random.default_rng(config.seed), vertices_m[PEG_OBJ_ID], vertices_m[SLAB_OBJ_ID])
     start = time.perf_counter()
     out_dir = Path(out_dir)

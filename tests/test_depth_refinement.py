@@ -66,3 +66,54 @@ def test_non_finite_depth_is_missing_depth():
     result = refine_pose_with_depth(R, t + [0, 0, 5.0], depth, pixels, K, caster, DepthRefinementConfig(method="ray"))
     assert result.applied and np.all(np.isfinite(result.t_CM_mm))
     assert np.linalg.norm(result.t_CM_mm - clean.t_CM_mm) < 0.5
+
+
+def _model_depth(obj_file, R, t):
+    v, f = load_ply(BOP_MODELS_DIR / obj_file)
+    caster = ModelRaycaster(v, f)
+    uv = (v @ R.T + t) @ K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    x0, y0 = np.maximum(np.floor(uv.min(axis=0)).astype(int), 0)
+    x1, y1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int), [1279, 719])
+    u, w = np.meshgrid(np.arange(x0, x1 + 1, 2), np.arange(y0, y1 + 1, 2))
+    pixels = np.stack([u.ravel(), w.ravel()], axis=1).astype(float)
+    hit, p_M = caster.cast(pixels, K, R, t)
+    depth = np.zeros((720, 1280), np.float32)
+    depth[pixels[hit, 1].astype(int), pixels[hit, 0].astype(int)] = (p_M[hit] @ R.T + t)[:, 2]
+    return depth, pixels[hit], caster
+
+
+def test_tilt_takes_the_slab_normal_from_biased_depth_and_keeps_the_rgb_translation():
+    """A depth scale bias (1 %, as an uncalibrated sensor's) moves the plane but does not tilt it:
+    "tilt" turns the RGB pose onto the measured normal about its face centre; "fit" inherits the
+    bias in its position; "none" returns the RGB pose untouched."""
+    R, _ = cv2.Rodrigues(np.array([0.35, -0.2, 0.05]))
+    t = np.array([-40.0, 30.0, 1100.0])
+    depth, pixels, caster = _model_depth("obj_000002.ply", R, t)
+    biased = depth * np.float32(1.01)
+    dR, _ = cv2.Rodrigues(np.radians(0.8) * np.array([0.8, -0.6, 0.0]))
+    R0, t0 = dR @ R, t + np.array([0.5, -0.5, 1.0])  # an RGB estimate 0.8 deg tilted
+    primitive = depth_primitives()[2]
+    assert primitive.kind == "plane"
+    tilt = refine_pose_with_depth(R0, t0, biased, pixels, K, caster, DepthRefinementConfig(method="tilt"),
+                                  primitive=primitive)
+    assert tilt.applied
+    normal_error = lambda A: np.degrees(np.arccos(np.clip(A[:, 2] @ R[:, 2], -1, 1)))  # noqa: E731
+    assert normal_error(tilt.R_CM) < 0.05 < 0.7 < normal_error(R0)
+    face = np.asarray(primitive.axis_M) * primitive.size_mm
+    np.testing.assert_allclose(tilt.R_CM @ face + tilt.t_CM_mm, R0 @ face + t0, atol=1e-9)
+    fit = refine_pose_with_depth(R0, t0, biased, pixels, K, caster, DepthRefinementConfig(method="fit"),
+                                 primitive=primitive)
+    assert fit.applied and np.linalg.norm(fit.t_CM_mm - t) > 8.0  # ~1 % of 1.1 m
+    off = refine_pose_with_depth(R0, t0, biased, pixels, K, caster, DepthRefinementConfig(method="none"),
+                                 primitive=primitive)
+    assert not off.applied and np.array_equal(off.R_CM, R0) and np.array_equal(off.t_CM_mm, t0)
+
+
+def test_unknown_depth_methods_are_refused():
+    import pytest
+
+    with pytest.raises(ValueError, match="method must be one of"):
+        DepthRefinementConfig(method="magic").validate()
+    with pytest.raises(ValueError, match=r"auto_methods\['1'\]"):
+        DepthRefinementConfig(auto_methods={"1": "magic", "2": "tilt"}).validate()

@@ -57,22 +57,33 @@ def test_loose_floors_on_fresh_renders(pipeline, fresh_set):
         assert m["rotation_error_deg"]["median"] <= 1, (name, m)
 
 
-def test_depth_refinement_fixes_the_range(ideal_set, fresh_set):
-    refined = PoseEstimatorPipeline.load_default(depth_refine=True, config=EstimatorConfig(threads=1))
-    # Unbiased depth: measured on 100 ideal test images, every median under 0.2 mm and 0.05 deg.
+def test_depth_refinement_fixes_the_range_on_unbiased_depth_and_tilts_the_slab_on_biased_depth(
+        ideal_set, fresh_set, pipeline):
+    # Unbiased depth, the ideal world's methods (ICP for the peg, the plane fit for the slab):
+    # measured on 100 ideal test images, every median under 0.2 mm and 0.05 deg.
+    ideal = EstimatorConfig(threads=1)
+    ideal.depth.auto_methods = {"1": "icp", "2": "fit"}
+    refined = PoseEstimatorPipeline.load_default(depth_refine=True, config=ideal)
     for name, m in evaluate_pipeline(refined, ideal_set).metrics.items():
         assert m["mssd_recall"] >= 0.7, (name, m)
         assert m["abs_tx_mm"]["median"] <= 1 and m["abs_ty_mm"]["median"] <= 1, (name, m)
         assert m["abs_tz_mm"]["median"] <= 3, (name, m)
         assert m["rotation_error_deg"]["median"] <= 0.5, (name, m)
-    # Realistic depth carries a per-case bias (0.5 % scale, 2 mm offset std) that the refinement
-    # inherits: measured on the 100-image realistic split, median |t_z| 3.6 mm (RGB-only 1.3-1.6 mm,
-    # benchmarks/results/perception_ablation.md). Issue 11's floors for realistic sensing.
-    for name, m in evaluate_pipeline(refined, fresh_set).metrics.items():
+    # Realistic depth carries a per-case bias (0.5 % scale, 2 mm offset std) that whatever depth
+    # translates inherits; the default methods keep the peg's RGB pose and take only the slab's
+    # normal from depth (measured on a 100-image realistic development split of approach views:
+    # slab normal median 0.20 -> 0.04 deg, translations RGB's; docs/perception.md).
+    realistic = PoseEstimatorPipeline.load_default(depth_refine=True, config=EstimatorConfig(threads=1))
+    rgbd = evaluate_pipeline(realistic, fresh_set).metrics
+    rgb = evaluate_pipeline(pipeline, fresh_set).metrics
+    for name, m in rgbd.items():
         assert m["mssd_recall"] >= 0.6, (name, m)
         assert m["abs_tx_mm"]["median"] <= 2 and m["abs_ty_mm"]["median"] <= 2, (name, m)
         assert m["abs_tz_mm"]["median"] <= 6, (name, m)
         assert m["rotation_error_deg"]["median"] <= 1, (name, m)
+    assert rgbd["peg"]["abs_tz_mm"] == rgb["peg"]["abs_tz_mm"]  # the peg keeps its RGB pose
+    assert rgbd["slab"]["depth_refined"] >= 0.75 * rgbd["slab"]["estimates"]
+    assert rgbd["slab"]["rotation_error_deg"]["median"] < rgb["slab"]["rotation_error_deg"]["median"]
 
 
 def test_bad_images_give_no_estimate_with_a_reason(pipeline):

@@ -19,9 +19,14 @@ def register(subparsers) -> argparse.ArgumentParser:
                         help="refine the PnP poses on the image's edges (RGB only, before any depth refinement; "
                              "default: EstimatorConfig.rgb_refine)")
     parser.add_argument("--depth-refine", action="store_true", help="refine the RGB poses with the depth image")
-    parser.add_argument("--depth-method", choices=["auto", "ray", "fit", "icp"], default="auto",
-                        help="depth refinement: ray scaling only; then a plane (slab) / cylinder (peg) fit; "
-                             "then point-to-plane ICP; auto (default): ICP for the peg, the plane fit for the slab")
+    parser.add_argument("--depth-method", choices=["auto", "ray", "fit", "icp", "tilt", "none"], default="auto",
+                        help="depth refinement for both objects: ray scaling only; then a plane (slab) / "
+                             "cylinder (peg) fit; then point-to-plane ICP; the plane's normal only (tilt, "
+                             "slab); none. auto (default): per object from --auto-methods")
+    parser.add_argument("--auto-methods", default=None, metavar="PEG,SLAB",
+                        help="the methods of --depth-method auto for the peg and the slab, e.g. 'icp,fit' "
+                             "(the ideal world's best); default: DepthRefinementConfig.auto_methods "
+                             "(none,tilt)")
     parser.add_argument("--weights", default=None, help="weights folder (default: the shipped hdlr/models/weights)")
     parser.add_argument("--max-images", type=int, default=None, help="evaluate only the first N images")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
@@ -40,6 +45,12 @@ def run(args) -> int:
     if args.rgb_refine is not None:
         config.rgb_refine = args.rgb_refine
     config.depth.method = args.depth_method
+    if args.auto_methods:
+        methods = [m.strip() for m in args.auto_methods.split(",")]
+        if len(methods) != 2:
+            raise SystemExit(f"--auto-methods: two methods, the peg's and the slab's, got {args.auto_methods!r}")
+        config.depth.auto_methods = {"1": methods[0], "2": methods[1]}
+    config.depth.validate()
     pipeline = PoseEstimatorPipeline.load(args.weights or WEIGHTS_DIR, config)
     result = evaluate_pipeline(pipeline, args.dataset, args.split, args.max_images,
                                progress=lambda m: print(f"evaluate: {m}", flush=True))
@@ -50,6 +61,8 @@ def run(args) -> int:
              "dataset_seed": dataset_config.get("seed"), "weights": str(args.weights or WEIGHTS_DIR),
              "rgb_refine": config.rgb_refine, "depth_refine": args.depth_refine,
              "depth_method": args.depth_method if args.depth_refine else None,
+             "depth_auto_methods": dict(config.depth.auto_methods)
+             if args.depth_refine and args.depth_method == "auto" else None,
              "estimator": "zebrapose-cpu (not the oracle)"}
     csv_path, metrics_path = write_results(result, args.out, extra)
     for name, m in result.metrics.items():

@@ -30,15 +30,19 @@ _VIEW_ON_ENTERING = {"calibration": "after orientation", "position": "after cali
 
 
 def run_case(scenario: Scenario, meshcat=None, progress: bool = False, montage: bool = True,
-             estimator=None, add_calibrator=None, observer=None
+             estimator=None, add_calibrator=None, observer=None, on_build=None
              ) -> tuple[dict, RunLogs, str | None]:
     """Simulates one case to the end of the task plus its final hold (one second after an
     abort); returns (summary, logs, replay html or None without `meshcat`). `estimator` and
     `add_calibrator` replace the scenario's stages (see `hdlr.diagrams.pipeline`).
     ``observer(context, status)`` runs at the start and after every step with the sequencer's
-    status, reading only (benchmarks/bench_closed_loop.py times the phases with it)."""
+    status, reading only (benchmarks/bench_closed_loop.py times the phases with it);
+    ``on_build(pipeline)`` runs once the pipeline is built, so that an observer can read its
+    systems (benchmarks/bench_look_errors.py)."""
     builder = DiagramBuilder()
     pipeline = add_pipeline(builder, scenario, meshcat, estimator, add_calibrator)
+    if on_build is not None:
+        on_build(pipeline)
     loggers = add_case_loggers(builder, pipeline)
     diagram = builder.Build()
     diagram.set_name("vision_based_positioning")

@@ -22,17 +22,29 @@ import numpy as np
 from hdlr.kinematics import direction_angle
 
 
+METHODS = ("ray", "fit", "icp", "tilt", "none")
+
+
 @dataclass
 class DepthRefinementConfig:
     """Settings of the depth refinement."""
 
     # "ray" (ray scaling only), "fit" (ray scaling, then the object's plane / cylinder fit),
-    # "icp" (ray scaling, then point-to-plane ICP) or "auto": per object from `auto_methods`.
+    # "icp" (ray scaling, then point-to-plane ICP), "tilt" (a plane's normal only: the RGB pose
+    # turned about its face centre onto the measured plane, its translation kept), "none" (the RGB
+    # pose as it is) or "auto": per object from `auto_methods`.
     method: str = "auto"
-    # The method "auto" uses per object id (measured on a validation render, docs/perception.md):
-    # ICP for the peg (both ends of the shaft pin it down), the plane fit for the slab (ICP slides).
-    # Keyed by the object id as text (YAML map keys): "1" the peg, "2" the slab.
-    auto_methods: dict[str, str] = field(default_factory=lambda: {"1": "icp", "2": "fit"})
+    # The method "auto" uses per object id, keyed by the object id as text (YAML map keys): "1" the
+    # peg, "2" the slab. Measured under realistic sensing on a development split of approach views
+    # (100 images at 1280x720, seed 2100, docs/perception.md "Depth under realistic sensing"): the
+    # sensor's per-case depth bias (scale and offset, 1-2 % of range) moves whatever depth
+    # translates, and the held peg at 0.17-0.45 m lies mostly under the sensor's 0.4 m minimum
+    # range. The peg's ICP made its axis worse (median 0.18 -> 0.48 deg) and its z biased (+3.9 mm):
+    # the peg keeps its RGB pose. The slab's plane normal, which a scale or offset bias along the
+    # rays does not tilt, is 5x better than RGB's (0.20 -> 0.04 deg), while its fitted position
+    # inherits the bias (|t_z| 0.65 -> 2.2 mm): the slab takes the normal only ("tilt"). In the
+    # ideal world (session 3, data/test720) "icp" / "fit" were best: they stay available.
+    auto_methods: dict[str, str] = field(default_factory=lambda: {"1": "none", "2": "tilt"})
     # Primitive fits: inlier band (mm) of the robust fit and its iterations.
     fit_inlier_mm: float = 4.0
     fit_iterations: int = 4
@@ -56,8 +68,13 @@ class DepthRefinementConfig:
     outline_band_px: int = 4
 
     def validate(self):
-        if self.method not in ("ray", "fit", "icp", "auto"):
-            raise ValueError(f"depth refinement: method must be 'ray', 'fit', 'icp' or 'auto', got {self.method!r}")
+        if self.method not in METHODS + ("auto",):
+            raise ValueError(f"depth refinement: method must be one of {', '.join(METHODS)} or 'auto', "
+                             f"got {self.method!r}")
+        for key, method in self.auto_methods.items():
+            if method not in METHODS:
+                raise ValueError(f"depth refinement: auto_methods[{key!r}] must be one of "
+                                 f"{', '.join(METHODS)}, got {method!r}")
 
     def method_for(self, obj_id: int) -> str:
         return self.auto_methods.get(str(obj_id), "fit") if self.method == "auto" else self.method
@@ -106,6 +123,11 @@ def refine_pose_with_depth(R_CM, t_CM_mm, depth_mm, uv, K, raycaster, config: De
     method = "fit" if config.method == "auto" else config.method  # auto is resolved per object by the caller
     R = np.asarray(R_CM, dtype=np.float64)
     t = np.asarray(t_CM_mm, dtype=np.float64).copy()
+    if method == "none":
+        return DepthRefinementResult(R, t, 0, 0.0, False, "depth refinement off for this object")
+    if method == "tilt" and (primitive is None or primitive.kind != "plane"):
+        return DepthRefinementResult(R, t, 0, 0.0, False, "tilt needs a plane primitive")
+    R_rgb, t_rgb = R.copy(), t.copy()
     depth_mm = np.asarray(depth_mm)
     h, w = depth_mm.shape
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
@@ -145,6 +167,15 @@ def refine_pose_with_depth(R_CM, t_CM_mm, depth_mm, uv, K, raycaster, config: De
     if method == "icp":
         axis = primitive.axis_M if primitive is not None and primitive.kind == "cylinder" else None
         R, t = _icp_point_to_plane(R, t, px, z_obs, K, model_points, model_normals, config, model_tree, axis)
+    elif method == "tilt":
+        subset = np.random.default_rng(1).choice(len(z_all), min(len(z_all), config.max_points), replace=False)
+        R_new, _, plane = _fit_plane(R, t, _backproject(u[subset], v[subset], z_all[subset], K), primitive, config)
+        if plane is None:
+            return DepthRefinementResult(R_rgb, t_rgb, used, 0.0, False, "no plane in the depth")
+        # Turn the RGB pose about its face centre (the model's plane point nearest its origin):
+        # the face centre, where RGB put it, stays; only the normal comes from depth.
+        face_M = np.asarray(primitive.axis_M, dtype=np.float64) * primitive.size_mm
+        return DepthRefinementResult(R_new, t_rgb + (R_rgb - R_new) @ face_M, used, 0.0, True)
     elif method == "fit" and primitive is not None:
         subset = np.random.default_rng(1).choice(len(z_all), min(len(z_all), config.max_points), replace=False)
         if primitive.kind == "plane":

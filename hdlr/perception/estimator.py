@@ -382,7 +382,7 @@ class PoseEstimatorPipeline:
         if refine_edges and not edge_refined and OBJECT_NAMES.get(obj_id) in self.config.require_verified:
             return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,
                                 reason="not verified: the edge refinement could not confirm the pose", **base)
-        if depth_mm is not None:
+        if depth_mm is not None and self.config.depth.method_for(obj_id) != "none":
             method = self.config.depth.method_for(obj_id)
             points, normals, tree = self._icp_target(obj_id) if method == "icp" else (None, None, None)
             result = refine_pose_with_depth(R, t, depth_mm, uv, K, self._raycaster(obj_id),

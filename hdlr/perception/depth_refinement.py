@@ -21,7 +21,6 @@ import numpy as np
 
 from hdlr.kinematics import direction_angle
 
-
 METHODS = ("ray", "fit", "icp", "tilt", "none")
 
 

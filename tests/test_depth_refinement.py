@@ -117,3 +117,20 @@ def test_unknown_depth_methods_are_refused():
         DepthRefinementConfig(method="magic").validate()
     with pytest.raises(ValueError, match=r"auto_methods\['1'\]"):
         DepthRefinementConfig(auto_methods={"1": "magic", "2": "tilt"}).validate()
+
+
+def test_model_pixels_are_the_silhouette_at_the_pose():
+    """A pose from the prior start gets its depth pixels from the model at that pose (the network's
+    mask was not the object): a grid on the rendered silhouette, capped in number."""
+    from hdlr.perception.bop import project_model_mask
+
+    estimator = PoseEstimatorPipeline(None, {}, {}, EstimatorConfig())
+    R, _ = cv2.Rodrigues(np.array([0.35, -0.2, 0.05]))
+    t = np.array([-40.0, 30.0, 1100.0])
+    pixels = estimator._model_pixels(2, R, t, K, (720, 1280))
+    v, f = estimator.model(2)
+    mask = project_model_mask(v, f, R, t, K, 1280, 720, supersample=1)
+    assert 1000 < len(pixels) <= 4400
+    inside = mask[pixels[:, 1].astype(int), pixels[:, 0].astype(int)]
+    assert inside.mean() > 0.98
+    assert len(estimator._model_pixels(2, R, t + [0, 0, -2000.0], K, (720, 1280))) == 0  # behind the camera

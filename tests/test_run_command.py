@@ -132,11 +132,9 @@ def test_a_realistic_case_with_the_networks_and_the_visual_odometry_succeeds(net
     assert summary["table2_calibration"]["success"]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known defect (issue 11): look-then-move on this case stops 3.8 mm off the hole's axis (true) "
-    "while its image says 1.2 mm; the orientation phase ends unconverged after 4 commands (1.15 deg "
-    "true). Measured here and in CI with the pinned packages; servo mode gets 1.0 mm on the default "
-    "case (benchmarks/results/run_default_servo). "
-    "Strict: when it passes, remove the mark."))
+# Was a known defect (issue 11, session 7: 3.8 mm, the orientation phase unconverged after 4
+# commands). Fixed in session 8 by the depth refinement under realistic sensing (the peg keeps its
+# RGB pose, the slab takes its normal from depth, also for a pose from the prior start).
 def test_the_realistic_network_case_ends_within_2_mm_of_the_hole_axis(network_case):
     assert network_case["true_lateral_error_final_mm"] < 2.0
+    assert network_case["true_orientation_error_final_deg"] < 1.0

@@ -186,6 +186,24 @@ class PoseEstimatorPipeline:
             self._raycasters[obj_id] = ModelRaycaster(*self.model(obj_id))
         return self._raycasters[obj_id]
 
+    def _model_pixels(self, obj_id, R_CM, t_CM_mm, K, shape, max_pixels: int = 4000) -> np.ndarray:
+        """Image points (M, 2) on a regular grid where the model at (R_CM, t_CM_mm) is seen (ray-cast):
+        the object's silhouette at that pose, at most about `max_pixels` of them."""
+        vertices = self.model(obj_id)[0]
+        p_C = vertices @ np.asarray(R_CM, float).T + np.asarray(t_CM_mm, float)
+        if np.any(p_C[:, 2] <= 0):
+            return np.zeros((0, 2))
+        uv = p_C[:, :2] / p_C[:, 2:] @ np.asarray(K, float)[:2, :2].T + np.asarray(K, float)[:2, 2]
+        h, w = shape[:2]
+        (x0, y0), (x1, y1) = np.maximum(np.floor(uv.min(axis=0)), 0), np.minimum(np.ceil(uv.max(axis=0)), [w - 1, h - 1])
+        if x1 < x0 or y1 < y0:
+            return np.zeros((0, 2))
+        step = max(1, int(np.ceil(np.sqrt((x1 - x0 + 1) * (y1 - y0 + 1) / max_pixels))))
+        u, v = np.meshgrid(np.arange(x0, x1 + 1, step), np.arange(y0, y1 + 1, step))
+        pixels = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
+        hit, _ = self._raycaster(obj_id).cast(pixels, K, R_CM, t_CM_mm)
+        return pixels[hit]
+
     def _icp_target(self, obj_id):
         if obj_id not in self._icp_targets:
             import open3d as o3d
@@ -384,6 +402,12 @@ class PoseEstimatorPipeline:
                                 reason="not verified: the edge refinement could not confirm the pose", **base)
         if depth_mm is not None and self.config.depth.method_for(obj_id) != "none":
             method = self.config.depth.method_for(obj_id)
+            if from_prior:
+                # The pose came from the prior start because the network's mask was not the object
+                # (measured in the loop: a slab mask on clutter 1.4 m away left the depth refinement
+                # "too few pixels see the model" for a whole look): take the pixels the model covers
+                # at the pose instead.
+                uv = self._model_pixels(obj_id, R, t, K, depth_mm.shape)
             points, normals, tree = self._icp_target(obj_id) if method == "icp" else (None, None, None)
             result = refine_pose_with_depth(R, t, depth_mm, uv, K, self._raycaster(obj_id),
                                             dataclasses.replace(self.config.depth, method=method), points, normals,

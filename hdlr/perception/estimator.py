@@ -195,7 +195,8 @@ class PoseEstimatorPipeline:
             return np.zeros((0, 2))
         uv = p_C[:, :2] / p_C[:, 2:] @ np.asarray(K, float)[:2, :2].T + np.asarray(K, float)[:2, 2]
         h, w = shape[:2]
-        (x0, y0), (x1, y1) = np.maximum(np.floor(uv.min(axis=0)), 0), np.minimum(np.ceil(uv.max(axis=0)), [w - 1, h - 1])
+        x0, y0 = np.maximum(np.floor(uv.min(axis=0)), 0)
+        x1, y1 = np.minimum(np.ceil(uv.max(axis=0)), [w - 1, h - 1])
         if x1 < x0 or y1 < y0:
             return np.zeros((0, 2))
         step = max(1, int(np.ceil(np.sqrt((x1 - x0 + 1) * (y1 - y0 + 1) / max_pixels))))

@@ -65,6 +65,9 @@ class ServoConfig:
     # still keeps the tip that much further back until the lateral error is under
     # sequencer.approach_lateral_tolerance.
     approach_standoff: float = 0.015
+    # The standoff goes only once the networks' filtered estimates also put the tip within
+    # sequencer.approach_lateral_tolerance of the hole's axis (not the tracker alone).
+    standoff_needs_network: bool = True
     # The encoders' poses kept for latency compensation (s).
     history_s: float = 1.0
     # The position phase converges only once the network's filtered estimates of an image taken

@@ -16,7 +16,7 @@ import math
 import numpy as np
 from pydrake.math import RigidTransform
 
-from hdlr import servo
+from hdlr import alignment, servo
 from hdlr.kinematics import rotation_angle
 from hdlr.sequencing import LookThenMove, SequencerState, _add
 
@@ -88,7 +88,7 @@ class ServoTask(LookThenMove):
         if s.status.note:
             s = self._status(s, note="")
         if X_image is not None:  # a new tracked frame
-            goal = self._frame_goal(s, X_image, peg.X_CO, slab.X_CO)
+            goal = self._frame_goal(s, X_image, peg.X_CO, slab.X_CO, network)
             dt = stamp - v.last_stamp if math.isfinite(v.last_stamp) else sc.period_s
             v = dataclasses.replace(v, goal=servo.filter_goal(v.goal, goal, dt, sc.filter_time_constant_s),
                                     last_stamp=stamp, last_seen=t, frames=v.frames + 1)
@@ -104,16 +104,32 @@ class ServoTask(LookThenMove):
             s = dataclasses.replace(s, goal=dataclasses.replace(s.goal, X_BT_ref=ref))
         return self._check_convergence(s, t, X_BT, peg.X_CO, slab.X_CO, network)
 
-    def _frame_goal(self, s, X_image, X_CO1, X_CO2):
+    def _frame_goal(self, s, X_image, X_CO1, X_CO2, network=None):
         c = self.config
         if s.status.phase == "orientation":
             return servo.orientation_goal(X_image, X_CO1, X_CO2, s.servo.sent.translation())
         offset = c.depth_offset
-        lateral = float(np.hypot(*s.status.position_error_Hk[:2]))
-        if c.servo.approach_standoff > 0 and not lateral <= c.approach_lateral_tolerance:
+        if c.servo.approach_standoff > 0 and not self._over_the_hole(s, network):
             offset += c.servo.approach_standoff  # not yet over the hole (nan: first frame): stop short
         return servo.position_goal(X_image, X_CO1, X_CO2, self.X_O2Hk, offset,
                                    s.status.calibration.R_BC, s.servo.sent.rotation())
+
+    def _over_the_hole(self, s, network=None) -> bool:
+        """Whether the standoff may go: the tracked lateral error is under
+        sequencer.approach_lateral_tolerance and, where the networks' filtered estimates are wired
+        in, theirs is too. Measured (test seed 500, case 4): with the tracked error alone the servo
+        released the standoff while the track was wrong near the rim, and the peg touched it."""
+        tolerance = self.config.approach_lateral_tolerance
+        if not float(np.hypot(*s.status.position_error_Hk[:2])) <= tolerance:
+            return False
+        if network is None or not self.config.servo.standoff_needs_network:
+            return True
+        peg, slab = network.get(self.peg), network.get(self.slab)
+        if not (peg.valid and slab.valid):
+            return False
+        p_C = alignment.position_error_C(peg.X_CO, slab.X_CO, self.X_O2Hk, 0.0)
+        p_H = alignment.error_in_hole_frame(slab.X_CO, self.X_O2Hk, p_C)
+        return float(np.hypot(p_H[0], p_H[1])) <= tolerance
 
     def _departure(self, goal, s) -> str:
         """Why the filtered goal has strayed too far from where the phase started ('' if not)."""

@@ -129,8 +129,8 @@ EXECUTION = CalibrationSequencerConfig(lead_time_s=0.2, settle_time_s=0.3, refer
 DT = CONFIG.servo.period_s
 
 
-def _task():
-    return ServoTask(CONFIG, X_O2HK, 1, 2, CalibrationPathExecutor(
+def _task(config=CONFIG):
+    return ServoTask(config, X_O2HK, 1, 2, CalibrationPathExecutor(
         CalibrationPathConfig(segment_durations=[1.0, 1.0]), EXECUTION))
 
 
@@ -235,7 +235,8 @@ def _run(task, state, t, until, **network):
 
 
 def test_the_position_servo_converges_only_when_the_network_confirms_the_tracker():
-    task = _task()
+    # The confirmation alone (the network's say on the standoff, tested below, off).
+    task = _task(dataclasses.replace(CONFIG, servo=dataclasses.replace(CONFIG.servo, standoff_needs_network=False)))
     state, t = _positioning(task, _servoing(task)[0])
     assert CONFIG.servo.confirm_lateral_m == 0.005
     assert servo.network_disagreement(_over_the_hole(), _seen(X_BT), _over_the_hole(0.01), _seen(X_BT),
@@ -253,6 +254,32 @@ def test_the_position_servo_converges_only_when_the_network_confirms_the_tracker
     # No network wired (or confirm_lateral_m 0): the tracker alone decides.
     alone, _, _ = _run(task, state, t, t + 4.0)
     assert alone.status.phase == "done" and alone.status.converged
+    # With the default settings a network 10 mm off also keeps the standoff: no convergence at all.
+    task = _task()
+    state, t = _positioning(task, _servoing(task)[0])
+    held, _, _ = _run(task, state, t, t + 4.0, network_lateral_m=0.01)
+    assert not held.status.finished and abs(held.status.position_error_Hk[2]) > CONFIG.depth_tolerance
+
+
+def test_the_standoff_goes_only_when_the_network_also_puts_the_tip_over_the_hole():
+    """Test seed 500, case 4: the tracked lateral error alone released the standoff while the track
+    was wrong near the rim, and the peg touched it. The network's filtered estimates must agree."""
+    task = _task()
+    state, t = _positioning(task, _servoing(task)[0])
+    state = dataclasses.replace(state, status=dataclasses.replace(state.status, position_error_Hk=(0.001, 0.0, 0.0)))
+
+    def goal(network_lateral_m):
+        inputs = _inputs(t, network_lateral_m)
+        peg, slab = inputs.tracked.get(1), inputs.tracked.get(2)
+        return task._frame_goal(state, X_BT, peg.X_CO, slab.X_CO, inputs.network)
+
+    near, far, alone = goal(0.003), goal(0.010), goal(None)
+    assert CONFIG.servo.standoff_needs_network and CONFIG.approach_lateral_tolerance == pytest.approx(0.004)
+    np.testing.assert_allclose(near.translation(), alone.translation(), atol=1e-12)  # released
+    assert np.linalg.norm(far.translation() - near.translation()) == pytest.approx(CONFIG.servo.approach_standoff)
+    # The tracker itself still off the hole: the standoff stays whatever the network says.
+    state = dataclasses.replace(state, status=dataclasses.replace(state.status, position_error_Hk=(0.006, 0.0, 0.0)))
+    assert np.linalg.norm(goal(0.0).translation() - near.translation()) == pytest.approx(CONFIG.servo.approach_standoff)
 
 
 def test_a_goal_straying_beyond_one_commands_limits_is_refused():

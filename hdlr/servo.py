@@ -77,6 +77,12 @@ class ServoConfig:
     # campaign, 4 mm in the default servo case's final hold), below the hole's 8 mm clearance.
     # Measured: a tracked peg ended 16 mm off near the hole and the servo converged on it. 0: off.
     confirm_lateral_m: float = 0.005
+    # Likewise the orientation phase: the swing of the peg axis onto the hole normal that the
+    # network's filtered estimates ask for must lie within this (deg) of the tracker's. Measured
+    # (test seed 500, case 3): the orientation servo converged on a track 2.5 deg off the true axis
+    # while the networks read 2.3 deg. Above the networks' own swing error under realistic sensing
+    # (median 0.2 deg on a development split of approach views, docs/perception.md). 0: off.
+    confirm_orientation_deg: float = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,6 +119,17 @@ def network_disagreement(X_CO1_tracked: RigidTransform, X_CO2_tracked: RigidTran
            - alignment.position_error_C(X_CO1_tracked, X_CO2_tracked, X_O2Hk, 0.0))
     d_H = alignment.error_in_hole_frame(X_CO2_tracked, X_O2Hk, d_C)
     return float(np.hypot(d_H[0], d_H[1]))
+
+
+def network_swing_disagreement_deg(X_CO1_tracked: RigidTransform, X_CO2_tracked: RigidTransform,
+                                   X_CO1_network: RigidTransform, X_CO2_network: RigidTransform) -> float:
+    """The angle (deg) between the swings (eq:rotdiff, symmetric peg: the peg axis onto the hole
+    normal, in C) that the tracker's and the network's poses ask for. The two may come from
+    different images; the swing changes only as much as the crane turned in between, which the
+    caller bounds (the convergence hold: the crane within the orientation tolerance of its goal)."""
+    R_tracked = alignment.symmetric_rotation_difference(X_CO1_tracked.rotation(), X_CO2_tracked.rotation())
+    R_network = alignment.symmetric_rotation_difference(X_CO1_network.rotation(), X_CO2_network.rotation())
+    return math.degrees(rotation_angle(R_tracked, R_network))
 
 
 def pose_at(history: tuple, t: float) -> RigidTransform | None:

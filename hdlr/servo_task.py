@@ -151,9 +151,7 @@ class ServoTask(LookThenMove):
             since = v.converged_since if math.isfinite(v.converged_since) else t
             s = dataclasses.replace(s, servo=dataclasses.replace(v, converged_since=since))
             if t - since >= sc.converge_hold_s:
-                if phase == "orientation":
-                    return self._converged(s, t, X_BT)
-                why, disagrees = self._unconfirmed(X_CO1, X_CO2, network, since)
+                why, disagrees = self._unconfirmed(phase, X_CO1, X_CO2, network, since)
                 if not why:
                     return self._converged(s, t, X_BT)
                 if disagrees:  # hold again, on frames after this one
@@ -164,17 +162,24 @@ class ServoTask(LookThenMove):
             s = dataclasses.replace(s, servo=dataclasses.replace(v, converged_since=math.nan))
         return self._phase_timeout(s, t, X_BT)
 
-    def _unconfirmed(self, X_CO1, X_CO2, network, since: float) -> tuple[str, bool]:
-        """(why the network does not (yet) confirm the tracker's converged position, '' if it does;
-        whether it disagrees rather than not having looked yet): its filtered estimates of both
-        objects, of images taken since `since`, must put the peg tip within
-        `servo.confirm_lateral_m` of the tracker's, laterally."""
-        limit = self.config.servo.confirm_lateral_m
+    def _unconfirmed(self, phase, X_CO1, X_CO2, network, since: float) -> tuple[str, bool]:
+        """(why the network does not (yet) confirm the tracker's convergence, '' if it does; whether
+        it disagrees rather than not having looked yet): its filtered estimates of both objects, of
+        images taken since `since`, must put the peg tip within `servo.confirm_lateral_m` of the
+        tracker's, laterally (position), or ask for a swing of the peg axis within
+        `servo.confirm_orientation_deg` of the tracker's (orientation)."""
+        sc = self.config.servo
+        limit = sc.confirm_orientation_deg if phase == "orientation" else sc.confirm_lateral_m
         if network is None or not limit > 0:
             return "", False
         peg, slab = network.get(self.peg), network.get(self.slab)
         if not (peg.valid and slab.valid and peg.stamp >= since and slab.stamp >= since):
             return "waiting for the network's estimates to confirm it", False
+        if phase == "orientation":
+            angle = servo.network_swing_disagreement_deg(X_CO1, X_CO2, peg.X_CO, slab.X_CO)
+            if angle > limit:
+                return f"network disagrees by {angle:.2f} deg > {limit:g} deg on the peg axis", True
+            return "", False
         lateral = servo.network_disagreement(X_CO1, X_CO2, peg.X_CO, slab.X_CO, self.X_O2Hk)
         if lateral > limit:
             return f"network disagrees by {1e3 * lateral:.1f} mm > {1e3 * limit:g} mm laterally", True

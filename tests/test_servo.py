@@ -193,6 +193,37 @@ def test_the_orientation_servo_converges_into_the_calibration_path():
     assert state.status.orientation_error_deg < CONFIG.orientation_tolerance_deg
 
 
+def test_the_orientation_servo_converges_only_when_the_network_confirms_the_swing():
+    """Test seed 500, case 3: the orientation servo converged on a track 2.5 deg off the true axis
+    while the networks read 2.3 deg."""
+    task = _task()
+    X_CO2 = RigidTransform(X_CO1.rotation(), [0.05, 0.0, 1.0])  # the tracker: already aligned
+    tilted = RigidTransform(X_CO1.rotation() @ RotationMatrix(RollPitchYaw(np.radians([2.0, 0.0, 0.0]))),
+                            X_CO2.translation())
+
+    def run(network_X_CO2, until=3.0):
+        state, arrived = _servoing(task)
+        t, notes = state.servo.history[-1][0], set()
+        while state.status.phase == "orientation" and t < until:
+            t += DT
+            stamp = t - DT
+            network = EstimateSet(stamp, stamp, "network+gma", (ObjectEstimate(1, X_CO1, 0.9, "", stamp, 5),
+                                                                ObjectEstimate(2, network_X_CO2, 0.9, "", stamp, 5)))
+            inputs = servo.ServoInputs(_frame(stamp, X_CO2), network)
+            state = _apply(state, task.step(state, t, inputs, X_BT, arrived, None))
+            notes.add(state.status.note)
+        return state, notes
+
+    assert CONFIG.servo.confirm_orientation_deg == 1.0
+    assert servo.network_swing_disagreement_deg(X_CO1, X_CO2, X_CO1, tilted) == pytest.approx(2.0, abs=1e-6)
+    held, notes = run(tilted)
+    assert held.status.phase == "orientation" and any("network disagrees by 2.00 deg" in n for n in notes)
+    agreeing = RigidTransform(X_CO1.rotation() @ RotationMatrix(RollPitchYaw(np.radians([0.5, 0.0, 0.0]))),
+                              X_CO2.translation())
+    done, _ = run(agreeing)
+    assert done.status.phase == "calibration"
+
+
 def _positioning(task, state):
     """The task moved on to the position servo (calibrated: the camera is the tool frame here)."""
     from types import SimpleNamespace

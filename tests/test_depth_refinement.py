@@ -105,6 +105,13 @@ def test_tilt_takes_the_slab_normal_from_biased_depth_and_keeps_the_rgb_translat
     fit = refine_pose_with_depth(R0, t0, biased, pixels, K, caster, DepthRefinementConfig(method="fit"),
                                  primitive=primitive)
     assert fit.applied and np.linalg.norm(fit.t_CM_mm - t) > 8.0  # ~1 % of 1.1 m
+    # An RGB pose 100 mm too far along its ray (edges matched at the wrong scale): depth disagrees
+    # beyond tilt_max_shift_mm, and the pose is moved onto the depth as by "fit".
+    far = t0 * (t0[2] + 100.0) / t0[2]
+    moved = refine_pose_with_depth(R0, far, biased, pixels, K, caster, DepthRefinementConfig(method="tilt"),
+                                   primitive=primitive)
+    assert moved.applied and abs(moved.shift_mm + 100.0) < 20.0
+    assert np.linalg.norm(moved.t_CM_mm - t) < 15.0 < 100.0 - 15.0 < np.linalg.norm(far - t)
     off = refine_pose_with_depth(R0, t0, biased, pixels, K, caster, DepthRefinementConfig(method="none"),
                                  primitive=primitive)
     assert not off.applied and np.array_equal(off.R_CM, R0) and np.array_equal(off.t_CM_mm, t0)

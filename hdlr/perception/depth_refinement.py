@@ -44,6 +44,13 @@ class DepthRefinementConfig:
     # inherits the bias (|t_z| 0.65 -> 2.2 mm): the slab takes the normal only ("tilt"). In the
     # ideal world (session 3, data/test720) "icp" / "fit" were best: they stay available.
     auto_methods: dict[str, str] = field(default_factory=lambda: {"1": "none", "2": "tilt"})
+    # "tilt" keeps the RGB translation only while depth agrees with it along the ray: a ray-scaling
+    # shift beyond this (mm) means the RGB pose is wrong in range (a development campaign case
+    # under realistic sensing: a slab pose 128 mm too far, whose edges matched at the wrong scale,
+    # drove a position command onto the rim; before "tilt", "fit" had moved such poses onto the
+    # depth), and the object is then refined as by "fit". Above the sensor's bias (0.5 % scale and
+    # 2 mm offset std in `realistic`: ~6 mm at 1.1 m) and RGB's own range error (median ~1 mm).
+    tilt_max_shift_mm: float = 30.0
     # Primitive fits: inlier band (mm) of the robust fit and its iterations.
     fit_inlier_mm: float = 4.0
     fit_iterations: int = 4
@@ -166,7 +173,9 @@ def refine_pose_with_depth(R_CM, t_CM_mm, depth_mm, uv, K, raycaster, config: De
     if method == "icp":
         axis = primitive.axis_M if primitive is not None and primitive.kind == "cylinder" else None
         R, t = _icp_point_to_plane(R, t, px, z_obs, K, model_points, model_normals, config, model_tree, axis)
-    elif method == "tilt":
+    if method == "tilt" and abs(total_shift) > config.tilt_max_shift_mm:
+        method = "fit"  # depth says the RGB range is wrong: take depth's position too
+    if method == "tilt":
         subset = np.random.default_rng(1).choice(len(z_all), min(len(z_all), config.max_points), replace=False)
         R_new, _, plane = _fit_plane(R, t, _backproject(u[subset], v[subset], z_all[subset], K), primitive, config)
         if plane is None:

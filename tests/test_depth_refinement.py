@@ -130,14 +130,15 @@ def test_model_pixels_are_the_silhouette_at_the_pose():
     """A pose from the prior start gets its depth pixels from the model at that pose (the network's
     mask was not the object): a grid on the rendered silhouette, capped in number."""
     from hdlr.perception.bop import project_model_mask
+    from hdlr.perception.primitive_fits import model_pixels
 
     estimator = PoseEstimatorPipeline(None, {}, {}, EstimatorConfig())
     R, _ = cv2.Rodrigues(np.array([0.35, -0.2, 0.05]))
     t = np.array([-40.0, 30.0, 1100.0])
-    pixels = estimator._model_pixels(2, R, t, K, (720, 1280))
     v, f = estimator.model(2)
+    pixels = model_pixels(estimator._raycaster(2), v, R, t, K, (720, 1280))
     mask = project_model_mask(v, f, R, t, K, 1280, 720, supersample=1)
     assert 1000 < len(pixels) <= 4400
     inside = mask[pixels[:, 1].astype(int), pixels[:, 0].astype(int)]
     assert inside.mean() > 0.98
-    assert len(estimator._model_pixels(2, R, t + [0, 0, -2000.0], K, (720, 1280))) == 0  # behind the camera
+    assert len(model_pixels(estimator._raycaster(2), v, R, t + [0, 0, -2000.0], K, (720, 1280))) == 0  # behind

@@ -45,7 +45,9 @@ def calibrate_kabsch(vo: PoseTrajectory, tcp: PoseTrajectory, config) -> Calibra
 
 def calibrate_icp(vo: PoseTrajectory, tcp: PoseTrajectory, config) -> CalibrationResult:
     """Open3D point-to-point ICP of the coarsely aligned VO positions onto the TCP polyline."""
-    import open3d as o3d
+    from hdlr.perception.open3d_threads import open3d
+
+    o3d = open3d()
 
     start = time.perf_counter()
     check_trajectory(vo, "VO trajectory", config.degeneracy)

@@ -19,12 +19,13 @@ import cv2
 import numpy as np
 
 from hdlr.kinematics import direction_angle
-from hdlr.perception.depth_refinement import DepthRefinementConfig, model_tree, refine_pose_with_depth
+from hdlr.perception.depth_refinement import DepthRefinementConfig, icp_target, refine_pose_with_depth
 from hdlr.perception.edge_models import object_edges
 from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, refine_pose_with_edges
 from hdlr.perception.look_geometry import depth_primitives, full_resolution_mask, image_problem, orthonormal
 from hdlr.perception.pattern_aliases import grid_pitches_mm, resolve_aliases
 from hdlr.perception.pose_solver import PnpConfig, SquareCrop, correspondences_from_codes, solve_pnp
+from hdlr.perception.primitive_fits import model_pixels
 from hdlr.perception.weights import WEIGHTS_DIR, build_network, load_weights
 
 OBJECT_NAMES = {1: "peg", 2: "slab"}
@@ -186,37 +187,9 @@ class PoseEstimatorPipeline:
             self._raycasters[obj_id] = ModelRaycaster(*self.model(obj_id))
         return self._raycasters[obj_id]
 
-    def _model_pixels(self, obj_id, R_CM, t_CM_mm, K, shape, max_pixels: int = 4000) -> np.ndarray:
-        """Image points (M, 2) on a regular grid where the model at (R_CM, t_CM_mm) is seen (ray-cast):
-        the object's silhouette at that pose, at most about `max_pixels` of them."""
-        vertices = self.model(obj_id)[0]
-        p_C = vertices @ np.asarray(R_CM, float).T + np.asarray(t_CM_mm, float)
-        if np.any(p_C[:, 2] <= 0):
-            return np.zeros((0, 2))
-        uv = p_C[:, :2] / p_C[:, 2:] @ np.asarray(K, float)[:2, :2].T + np.asarray(K, float)[:2, 2]
-        h, w = shape[:2]
-        x0, y0 = np.maximum(np.floor(uv.min(axis=0)), 0)
-        x1, y1 = np.minimum(np.ceil(uv.max(axis=0)), [w - 1, h - 1])
-        if x1 < x0 or y1 < y0:
-            return np.zeros((0, 2))
-        step = max(1, int(np.ceil(np.sqrt((x1 - x0 + 1) * (y1 - y0 + 1) / max_pixels))))
-        u, v = np.meshgrid(np.arange(x0, x1 + 1, step), np.arange(y0, y1 + 1, step))
-        pixels = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
-        hit, _ = self._raycaster(obj_id).cast(pixels, K, R_CM, t_CM_mm)
-        return pixels[hit]
-
     def _icp_target(self, obj_id):
         if obj_id not in self._icp_targets:
-            import open3d as o3d
-
-            v, f = self.model(obj_id)
-            mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f))
-            mesh.compute_triangle_normals()
-            o3d.utility.random.seed(obj_id)  # the same samples in every process (reproducible ICP)
-            cloud = mesh.sample_points_uniformly(20000, use_triangle_normal=True)
-            points = np.asarray(cloud.points)
-            # The samples' k-d tree is built once here, not in every ICP call.
-            self._icp_targets[obj_id] = (points, np.asarray(cloud.normals), model_tree(points))
+            self._icp_targets[obj_id] = icp_target(*self.model(obj_id), seed=obj_id)
         return self._icp_targets[obj_id]
 
     def estimate(self, color_rgb, depth_m=None, K=None, priors: dict | None = None) -> dict:
@@ -408,7 +381,7 @@ class PoseEstimatorPipeline:
                 # (measured in the loop: a slab mask on clutter 1.4 m away left the depth refinement
                 # "too few pixels see the model" for a whole look): take the pixels the model covers
                 # at the pose instead.
-                uv = self._model_pixels(obj_id, R, t, K, depth_mm.shape)
+                uv = model_pixels(self._raycaster(obj_id), self.model(obj_id)[0], R, t, K, depth_mm.shape)
             points, normals, tree = self._icp_target(obj_id) if method == "icp" else (None, None, None)
             result = refine_pose_with_depth(R, t, depth_mm, uv, K, self._raycaster(obj_id),
                                             dataclasses.replace(self.config.depth, method=method), points, normals,

@@ -22,7 +22,9 @@ _CLOUDS_KEPT = 4
 def depth_cloud(depth: np.ndarray, K: np.ndarray, stride: int, normal_neighbours: int):
     """An Open3D point cloud (camera frame, metres) of the valid (> 0) depth pixels on a grid of
     every `stride`-th pixel, with normals from their nearest neighbours, towards the camera."""
-    import open3d as o3d
+    from hdlr.perception.open3d_threads import open3d
+
+    o3d = open3d()
 
     sub = depth[::stride, ::stride]
     v, u = np.nonzero(sub > 0)
@@ -50,7 +52,9 @@ def _cloud_of(frame, K, config):
 def icp_odometry(src, dst, K: np.ndarray, config, init: np.ndarray | None = None) -> tuple[bool, np.ndarray]:
     """T with T · p_src = p_dst (camera coordinates), by point-to-plane ICP from `init` (4×4,
     identity when None), coarse to fine over `config.icp_max_distance_m`."""
-    import open3d as o3d
+    from hdlr.perception.open3d_threads import open3d
+
+    o3d = open3d()
 
     registration = o3d.pipelines.registration
     source, target = _cloud_of(src, K, config), _cloud_of(dst, K, config)

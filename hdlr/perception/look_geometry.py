@@ -4,8 +4,8 @@ the full-resolution mask of a crop, orthonormalisation, and the check that an im
 import cv2
 import numpy as np
 
-from hdlr.perception.depth_refinement import Primitive
 from hdlr.perception.pose_solver import SquareCrop
+from hdlr.perception.primitive_fits import Primitive
 
 
 def depth_primitives() -> dict:

@@ -267,7 +267,9 @@ def _odometry_opencv(src: RgbdFrame, dst: RgbdFrame, K: np.ndarray,
 def _odometry_open3d(src: RgbdFrame, dst: RgbdFrame, K: np.ndarray,
                      config: VisualOdometryConfig) -> tuple[bool, np.ndarray]:
     """Open3D returns T with T · p_src = p_dst."""
-    import open3d as o3d
+    from hdlr.perception.open3d_threads import open3d
+
+    o3d = open3d()
 
     height, width = src.depth.shape
     intrinsic = o3d.camera.PinholeCameraIntrinsic(width, height, K[0, 0], K[1, 1], K[0, 2],

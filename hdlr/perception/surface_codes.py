@@ -137,7 +137,9 @@ class ModelRaycaster:
     """Ray-casts one mesh (model frame, mm) to find which model point each pixel sees."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        import open3d as o3d
+        from hdlr.perception.open3d_threads import open3d
+
+        o3d = open3d()
 
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(
@@ -147,7 +149,9 @@ class ModelRaycaster:
 
     def cast(self, uv: np.ndarray, K: np.ndarray, R_CM: np.ndarray, t_CM: np.ndarray):
         """(hit (M,) bool, p_M (M, 3) model points) for image points uv (M, 2) at pose (R_CM, t_CM mm)."""
-        import open3d as o3d
+        from hdlr.perception.open3d_threads import open3d
+
+        o3d = open3d()
 
         uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
         rays_C = np.linalg.solve(K, np.vstack([uv.T, np.ones(len(uv))])).T

@@ -75,7 +75,7 @@ def _model_depth(obj_file, R, t):
     uv = uv[:, :2] / uv[:, 2:]
     x0, y0 = np.maximum(np.floor(uv.min(axis=0)).astype(int), 0)
     x1, y1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int), [1279, 719])
-    u, w = np.meshgrid(np.arange(x0, x1 + 1, 2), np.arange(y0, y1 + 1, 2))
+    u, w = np.meshgrid(np.arange(x0, x1 + 1), np.arange(y0, y1 + 1))
     pixels = np.stack([u.ravel(), w.ravel()], axis=1).astype(float)
     hit, p_M = caster.cast(pixels, K, R, t)
     depth = np.zeros((720, 1280), np.float32)
@@ -112,6 +112,11 @@ def test_tilt_takes_the_slab_normal_from_biased_depth_and_keeps_the_rgb_translat
                                    primitive=primitive)
     assert moved.applied and abs(moved.shift_mm + 100.0) < 20.0
     assert np.linalg.norm(moved.t_CM_mm - t) < 15.0 < 100.0 - 15.0 < np.linalg.norm(far - t)
+    # 100 mm sideways in the face's plane (a hole-grid alias): the measured outline says so.
+    side = t0 + 100.0 * R[:, 0]
+    moved = refine_pose_with_depth(R0, side, biased, pixels, K, caster, DepthRefinementConfig(method="tilt"),
+                                   primitive=primitive)
+    assert moved.applied and np.linalg.norm(moved.t_CM_mm - t) < 15.0
     off = refine_pose_with_depth(R0, t0, biased, pixels, K, caster, DepthRefinementConfig(method="none"),
                                  primitive=primitive)
     assert not off.applied and np.array_equal(off.R_CM, R0) and np.array_equal(off.t_CM_mm, t0)

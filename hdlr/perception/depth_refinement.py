@@ -43,12 +43,14 @@ class DepthRefinementConfig:
     # inherits the bias (|t_z| 0.65 -> 2.2 mm): the slab takes the normal only ("tilt"). In the
     # ideal world (session 3, data/test720) "icp" / "fit" were best: they stay available.
     auto_methods: dict[str, str] = field(default_factory=lambda: {"1": "none", "2": "tilt"})
-    # "tilt" keeps the RGB translation only while depth agrees with it along the ray: a ray-scaling
-    # shift beyond this (mm) means the RGB pose is wrong in range (a development campaign case
-    # under realistic sensing: a slab pose 128 mm too far, whose edges matched at the wrong scale,
-    # drove a position command onto the rim; before "tilt", "fit" had moved such poses onto the
-    # depth), and the object is then refined as by "fit". Above the sensor's bias (0.5 % scale and
-    # 2 mm offset std in `realistic`: ~6 mm at 1.1 m) and RGB's own range error (median ~1 mm).
+    # "tilt" keeps the RGB translation only while depth agrees with it: a ray-scaling shift beyond
+    # this (mm) means the RGB pose is wrong in range (a development campaign case under realistic
+    # sensing: a slab pose 128 mm too far, whose edges matched at the wrong scale, drove a position
+    # command onto the rim; before "tilt", "fit" had moved such poses onto the depth), and a face
+    # outline (measured whole) this far from RGB's face centre in its plane means it is wrong
+    # sideways (another: 104 mm, a hole-grid alias); the object is then refined as by "fit". Above
+    # the sensor's bias (0.5 % scale and 2 mm offset std in `realistic`: ~6 mm at 1.1 m) and RGB's
+    # own error (median ~1 mm).
     tilt_max_shift_mm: float = 30.0
     # Primitive fits: inlier band (mm) of the robust fit and its iterations.
     fit_inlier_mm: float = 4.0
@@ -157,13 +159,23 @@ def refine_pose_with_depth(R_CM, t_CM_mm, depth_mm, uv, K, raycaster, config: De
         method = "fit"  # depth says the RGB range is wrong: take depth's position too
     if method == "tilt":
         subset = np.random.default_rng(1).choice(len(z_all), min(len(z_all), config.max_points), replace=False)
-        R_new, _, plane = fit_plane(R, t, backproject(u[subset], v[subset], z_all[subset], K), primitive, config)
+        R_new, t_fit, plane = fit_plane(R, t, backproject(u[subset], v[subset], z_all[subset], K), primitive, config)
         if plane is None:
             return DepthRefinementResult(R_rgb, t_rgb, used, 0.0, False, "no plane in the depth")
         # Turn the RGB pose about its face centre (the model's plane point nearest its origin):
         # the face centre, where RGB put it, stays; only the normal comes from depth.
         face_M = np.asarray(primitive.axis_M, dtype=np.float64) * primitive.size_mm
-        return DepthRefinementResult(R_new, t_rgb + (R_rgb - R_new) @ face_M, used, 0.0, True)
+        t_tilt = t_rgb + (R_rgb - R_new) @ face_M
+        if primitive.outline_mm is not None:
+            # Where the whole face is measured, its outline places it in its plane: far from RGB's
+            # place (a development case: a slab pose 104 mm sideways, which the old "fit" had
+            # corrected), the RGB position is wrong, and depth's is taken as by "fit".
+            bounds = (np.array([u.min(), v.min()], dtype=np.float64), np.array([u.max(), v.max()], dtype=np.float64))
+            R_out, t_out = fit_outline(R_new, t_fit, depth_mm, K, bounds, plane, primitive, config)
+            d = t_out - t_tilt
+            if t_out is not t_fit and np.linalg.norm(d - np.dot(d, plane[0]) * plane[0]) > config.tilt_max_shift_mm:
+                return DepthRefinementResult(R_out, t_out, used, total_shift, True)
+        return DepthRefinementResult(R_new, t_tilt, used, 0.0, True)
     elif method == "fit" and primitive is not None:
         subset = np.random.default_rng(1).choice(len(z_all), min(len(z_all), config.max_points), replace=False)
         if primitive.kind == "plane":

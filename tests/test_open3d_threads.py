@@ -13,7 +13,8 @@ def test_point_to_plane_icp_is_bitwise_reproducible():
     p = rng.uniform(-1, 1, (20000, 3))
     p[:, 2] = 0.1 * np.sin(3 * p[:, 0]) + 0.05 * np.cos(5 * p[:, 1])
     source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
-    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p + [0.01, -0.02, 0.005] + rng.normal(0, 1e-3, p.shape)))
+    moved = p + [0.01, -0.02, 0.005] + rng.normal(0, 1e-3, p.shape)
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(moved))
     target.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=20))
     registration = o3d.pipelines.registration
     results = {registration.registration_icp(source, target, 0.05, np.eye(4),

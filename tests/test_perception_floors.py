@@ -57,7 +57,7 @@ def test_loose_floors_on_fresh_renders(pipeline, fresh_set):
         assert m["rotation_error_deg"]["median"] <= 1, (name, m)
 
 
-def test_depth_refinement_fixes_the_range_on_unbiased_depth_and_tilts_the_slab_on_biased_depth(
+def test_depth_refinement_fixes_the_range_on_unbiased_depth_and_the_slab_normal_on_biased_depth(
         ideal_set, fresh_set, pipeline):
     # Unbiased depth, the ideal world's methods (ICP for the peg, the plane fit for the slab):
     # measured on 100 ideal test images, every median under 0.2 mm and 0.05 deg.
@@ -70,9 +70,10 @@ def test_depth_refinement_fixes_the_range_on_unbiased_depth_and_tilts_the_slab_o
         assert m["abs_tz_mm"]["median"] <= 3, (name, m)
         assert m["rotation_error_deg"]["median"] <= 0.5, (name, m)
     # Realistic depth carries a per-case bias (0.5 % scale, 2 mm offset std) that whatever depth
-    # translates inherits; the default methods keep the peg's RGB pose and take only the slab's
-    # normal from depth (measured on a 100-image realistic development split of approach views:
-    # slab normal median 0.20 -> 0.04 deg, translations RGB's; docs/perception.md).
+    # translates inherits; the default methods keep the peg's RGB pose (the held peg lies mostly
+    # under the sensor's minimum range) and fit the slab's plane (measured on a 100-image
+    # realistic development split of approach views: slab normal median 0.20 -> 0.04 deg;
+    # docs/perception.md).
     realistic = PoseEstimatorPipeline.load_default(depth_refine=True, config=EstimatorConfig(threads=1))
     rgbd = evaluate_pipeline(realistic, fresh_set).metrics
     rgb = evaluate_pipeline(pipeline, fresh_set).metrics

@@ -26,7 +26,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--auto-methods", default=None, metavar="PEG,SLAB",
                         help="the methods of --depth-method auto for the peg and the slab, e.g. 'icp,fit' "
                              "(the ideal world's best); default: DepthRefinementConfig.auto_methods "
-                             "(none,tilt)")
+                             "(none,fit)")
     parser.add_argument("--weights", default=None, help="weights folder (default: the shipped hdlr/models/weights)")
     parser.add_argument("--max-images", type=int, default=None, help="evaluate only the first N images")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")

@@ -35,14 +35,14 @@ class DepthRefinementConfig:
     # The method "auto" uses per object id, keyed by the object id as text (YAML map keys): "1" the
     # peg, "2" the slab. Measured under realistic sensing on a development split of approach views
     # (100 images at 1280x720, seed 2100, docs/perception.md "Depth under realistic sensing"): the
-    # sensor's per-case depth bias (scale and offset, 1-2 % of range) moves whatever depth
-    # translates, and the held peg at 0.17-0.45 m lies mostly under the sensor's 0.4 m minimum
-    # range. The peg's ICP made its axis worse (median 0.18 -> 0.48 deg) and its z biased (+3.9 mm):
-    # the peg keeps its RGB pose. The slab's plane normal, which a scale or offset bias along the
-    # rays does not tilt, is 5x better than RGB's (0.20 -> 0.04 deg), while its fitted position
-    # inherits the bias (|t_z| 0.65 -> 2.2 mm): the slab takes the normal only ("tilt"). In the
-    # ideal world (session 3, data/test720) "icp" / "fit" were best: they stay available.
-    auto_methods: dict[str, str] = field(default_factory=lambda: {"1": "none", "2": "tilt"})
+    # held peg at 0.17-0.45 m lies mostly under the sensor's 0.4 m minimum range, and its ICP made
+    # its axis worse (median 0.18 -> 0.48 deg) and its z biased (+3.9 mm): the peg keeps its RGB
+    # pose. The slab keeps "fit": its plane normal (which a depth bias does not tilt) is 5x better
+    # than RGB's (0.20 -> 0.04 deg); its position inherits the sensor's range bias (|t_z| 0.65 ->
+    # 2.2 mm), which "tilt" avoids, but on development campaign cases "fit"'s depth position and
+    # outline also corrected gross RGB errors (a pose 128 mm too far, one 104-116 mm sideways) that
+    # "tilt" let through even with its fallbacks (docs/perception.md).
+    auto_methods: dict[str, str] = field(default_factory=lambda: {"1": "none", "2": "fit"})
     # "tilt" keeps the RGB translation only while depth agrees with it: a ray-scaling shift beyond
     # this (mm) means the RGB pose is wrong in range (a development campaign case under realistic
     # sensing: a slab pose 128 mm too far, whose edges matched at the wrong scale, drove a position

@@ -2,7 +2,8 @@
 sum in an order that depends on the thread schedule, so that one registration run 20 times on two
 threads gave 4 different transforms (bitwise); on one thread it gives one. In a closed loop such
 last-bit differences grow: the same case and seed took different paths in a campaign worker and
-in `hdlr run` (session 8). Every hdlr module imports Open3D through `open3d()`.
+in `hdlr run` (session 8); this is one cause found, not shown to be the only one. Every hdlr module
+imports Open3D through `open3d()`.
 """
 
 from __future__ import annotations

@@ -12,8 +12,8 @@ from hdlr.perception.surface_codes import ModelRaycaster
 K = np.array([[640.0, 0, 639.5], [0, 640.0, 359.5], [0, 0, 1]])
 
 
-def _peg_depth(R, t):
-    v, f = load_ply(BOP_MODELS_DIR / "obj_000001.ply")
+def _model_depth(obj_file, R, t):
+    v, f = load_ply(BOP_MODELS_DIR / obj_file)
     caster = ModelRaycaster(v, f)
     uv = (v @ R.T + t) @ K.T
     uv = uv[:, :2] / uv[:, 2:]
@@ -25,6 +25,10 @@ def _peg_depth(R, t):
     depth = np.zeros((720, 1280), np.float32)
     depth[pixels[hit, 1].astype(int), pixels[hit, 0].astype(int)] = (p_M[hit] @ R.T + t)[:, 2]
     return depth, pixels[hit], caster
+
+
+def _peg_depth(R, t):
+    return _model_depth("obj_000001.ply", R, t)
 
 
 def test_icp_recovers_the_peg_and_the_cached_tree_changes_nothing():
@@ -66,21 +70,6 @@ def test_non_finite_depth_is_missing_depth():
     result = refine_pose_with_depth(R, t + [0, 0, 5.0], depth, pixels, K, caster, DepthRefinementConfig(method="ray"))
     assert result.applied and np.all(np.isfinite(result.t_CM_mm))
     assert np.linalg.norm(result.t_CM_mm - clean.t_CM_mm) < 0.5
-
-
-def _model_depth(obj_file, R, t):
-    v, f = load_ply(BOP_MODELS_DIR / obj_file)
-    caster = ModelRaycaster(v, f)
-    uv = (v @ R.T + t) @ K.T
-    uv = uv[:, :2] / uv[:, 2:]
-    x0, y0 = np.maximum(np.floor(uv.min(axis=0)).astype(int), 0)
-    x1, y1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int), [1279, 719])
-    u, w = np.meshgrid(np.arange(x0, x1 + 1), np.arange(y0, y1 + 1))
-    pixels = np.stack([u.ravel(), w.ravel()], axis=1).astype(float)
-    hit, p_M = caster.cast(pixels, K, R, t)
-    depth = np.zeros((720, 1280), np.float32)
-    depth[pixels[hit, 1].astype(int), pixels[hit, 0].astype(int)] = (p_M[hit] @ R.T + t)[:, 2]
-    return depth, pixels[hit], caster
 
 
 def test_tilt_takes_the_slab_normal_from_biased_depth_and_keeps_the_rgb_translation():

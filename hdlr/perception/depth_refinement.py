@@ -157,36 +157,33 @@ def refine_pose_with_depth(R_CM, t_CM_mm, depth_mm, uv, K, raycaster, config: De
         R, t = _icp_point_to_plane(R, t, px, z_obs, K, model_points, model_normals, config, model_tree, axis)
     if method == "tilt" and abs(total_shift) > config.tilt_max_shift_mm:
         method = "fit"  # depth says the RGB range is wrong: take depth's position too
-    if method == "tilt":
+    if method in ("tilt", "fit") and primitive is not None:
         subset = np.random.default_rng(1).choice(len(z_all), min(len(z_all), config.max_points), replace=False)
-        R_new, t_fit, plane = fit_plane(R, t, backproject(u[subset], v[subset], z_all[subset], K), primitive, config)
-        if plane is None:
-            return DepthRefinementResult(R_rgb, t_rgb, used, 0.0, False, "no plane in the depth")
-        # Turn the RGB pose about its face centre (the model's plane point nearest its origin):
-        # the face centre, where RGB put it, stays; only the normal comes from depth.
-        face_M = np.asarray(primitive.axis_M, dtype=np.float64) * primitive.size_mm
-        t_tilt = t_rgb + (R_rgb - R_new) @ face_M
-        if primitive.outline_mm is not None:
-            # Where the whole face is measured, its outline places it in its plane: far from RGB's
-            # place (a development case: a slab pose 104 mm sideways, which the old "fit" had
-            # corrected), the RGB position is wrong, and depth's is taken as by "fit".
-            bounds = (np.array([u.min(), v.min()], dtype=np.float64), np.array([u.max(), v.max()], dtype=np.float64))
-            R_out, t_out = fit_outline(R_new, t_fit, depth_mm, K, bounds, plane, primitive, config)
-            d = t_out - t_tilt
-            if t_out is not t_fit and np.linalg.norm(d - np.dot(d, plane[0]) * plane[0]) > config.tilt_max_shift_mm:
-                return DepthRefinementResult(R_out, t_out, used, total_shift, True)
-        return DepthRefinementResult(R_new, t_tilt, used, 0.0, True)
-    elif method == "fit" and primitive is not None:
-        subset = np.random.default_rng(1).choice(len(z_all), min(len(z_all), config.max_points), replace=False)
-        if primitive.kind == "plane":
-            R, t, plane = fit_plane(R, t, backproject(u[subset], v[subset], z_all[subset], K), primitive, config)
-            if plane is not None and primitive.outline_mm is not None:
-                bounds = (np.array([u.min(), v.min()], dtype=np.float64),
-                          np.array([u.max(), v.max()], dtype=np.float64))
-                R, t = fit_outline(R, t, depth_mm, K, bounds, plane, primitive, config)
-        else:
+        if primitive.kind != "plane":
             p_all = backproject(u, v, z_all, K)
             R, t = fit_cylinder(R, t, p_all[subset], primitive, config, p_all)
+            return DepthRefinementResult(R, t, used, total_shift, True)
+        points = backproject(u[subset], v[subset], z_all[subset], K)
+        R_plane, t_plane, plane = fit_plane(R, t, points, primitive, config)
+        R_out, t_out = R_plane, t_plane
+        if plane is not None and primitive.outline_mm is not None:
+            bounds = (np.array([u.min(), v.min()], dtype=np.float64), np.array([u.max(), v.max()], dtype=np.float64))
+            R_out, t_out = fit_outline(R_plane, t_plane, depth_mm, K, bounds, plane, primitive, config)
+        if method == "fit":
+            return DepthRefinementResult(R_out, t_out, used, total_shift, True)
+        if plane is None:
+            return DepthRefinementResult(R_rgb, t_rgb, used, 0.0, False, "no plane in the depth")
+        # "tilt": turn the RGB pose about its face centre (the model's plane point nearest its
+        # origin): the face centre, where RGB put it, stays; only the normal comes from depth.
+        face_M = np.asarray(primitive.axis_M, dtype=np.float64) * primitive.size_mm
+        t_tilt = t_rgb + (R_rgb - R_plane) @ face_M
+        # Where the whole face is measured, its outline places it in its plane: far from RGB's place
+        # (a development case: a slab pose 104 mm sideways, which "fit" had corrected), the RGB
+        # position is wrong, and depth's is taken as by "fit".
+        d = t_out - t_tilt
+        if t_out is not t_plane and np.linalg.norm(d - np.dot(d, plane[0]) * plane[0]) > config.tilt_max_shift_mm:
+            return DepthRefinementResult(R_out, t_out, used, total_shift, True)
+        return DepthRefinementResult(R_plane, t_tilt, used, 0.0, True)
     return DepthRefinementResult(R, t, used, total_shift, True)
 
 

@@ -374,8 +374,8 @@ class PoseEstimatorPipeline:
         if refine_edges and not edge_refined and OBJECT_NAMES.get(obj_id) in self.config.require_verified:
             return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,
                                 reason="not verified: the edge refinement could not confirm the pose", **base)
-        if depth_mm is not None and self.config.depth.method_for(obj_id) != "none":
-            method = self.config.depth.method_for(obj_id)
+        method = self.config.depth.method_for(obj_id)
+        if depth_mm is not None and method != "none":
             if from_prior:
                 # The pose came from the prior start because the network's mask was not the object
                 # (measured in the loop: a slab mask on clutter 1.4 m away left the depth refinement

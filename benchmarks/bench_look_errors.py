@@ -47,17 +47,18 @@ class TruthRecorder:
     """`on_build` + `observer` of run_case: the true X_WC, X_WO1, X_WO2 at every step."""
 
     def __init__(self):
-        self.pipeline = None
+        self.pipeline = self.base = None
         self.t, self.X_WC, self.X_WO1, self.X_WO2, self.phase = [], [], [], [], []
 
     def bind(self, pipeline):
         self.pipeline = pipeline
+        self.base = pipeline.vision.control.station.plant.GetBodyByName(BASE_BODY)
 
     def __call__(self, context, status):
         station = self.pipeline.vision.control.station
         plant = station.plant
         plant_context = plant.GetMyContextFromRoot(context)
-        X_WB = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName(BASE_BODY))
+        X_WB = plant.EvalBodyPoseInWorld(plant_context, self.base)
         X_BT = station.tcp_probe.X_AF_output.Eval(station.tcp_probe.GetMyContextFromRoot(context))
         X_WC = X_WB @ RigidTransform(X_BT) @ true_camera_mount(self.pipeline.vision)
         X_WO1, X_WO2 = true_poses(self.pipeline, context)

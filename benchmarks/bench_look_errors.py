@@ -13,7 +13,7 @@ Estimates are grouped by phase and by whether the camera stood still (the looks 
 look-then-move sequencer uses) or moved. Truth is read here, on the evaluation side only.
 
     .venv/bin/python benchmarks/bench_look_errors.py --out benchmarks/results/look_errors/NAME.json \
-        [--scenario-text YAML]... [--campaign-case SEED:INDEX]
+        [--scenario-text YAML]... [--campaign-case SEED:CASE]
 
 `--campaign-case 7:1` runs case 1 of `hdlr campaign --seed 7` (the same scenario, from
 hdlr.experiments.campaign.make_cases on the scenario given), to look into a campaign's failure.
@@ -143,15 +143,18 @@ def main():
     parser.add_argument("--out", type=Path, required=True, help="JSON to write")
     parser.add_argument("--scenario", type=Path, default=None, help="scenario YAML (default: the default case)")
     parser.add_argument("--scenario-text", action="append", default=[], help="YAML overrides (repeatable)")
-    parser.add_argument("--campaign-case", default=None, metavar="SEED:INDEX",
-                        help="case INDEX of a campaign with seed SEED instead of the scenario itself")
+    parser.add_argument("--campaign-case", default=None, metavar="SEED:CASE",
+                        help="case CASE (numbered from 1, as in cases.json) of a campaign with seed SEED "
+                             "instead of the scenario itself")
     args = parser.parse_args()
     scenario = load_scenario(args.scenario, data=args.scenario_text)
     if args.campaign_case:
         from hdlr.experiments.campaign import make_cases
 
-        seed, index = (int(v) for v in args.campaign_case.split(":"))
-        scenario = make_cases(scenario, index + 1, seed)[index]
+        seed, case = (int(v) for v in args.campaign_case.split(":"))
+        if case < 1:
+            parser.error(f"--campaign-case: cases are numbered from 1, got {case}")
+        scenario = make_cases(scenario, case, seed)[case - 1]
     truth = TruthRecorder()
     start = time.perf_counter()
     summary, logs, _ = run_case(scenario, montage=False, observer=truth, on_build=truth.bind)

@@ -1,5 +1,6 @@
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -180,3 +181,19 @@ hybrid_mixture: {max_iterations: 80}
     assert config.path.segment_lengths == [0.05, 0.25]
     assert config.hybrid_mixture.max_iterations == 80
     assert dataclasses.asdict(config)["keyframe_spacing"] == 0.002
+
+
+def test_hybrid_mixture_converges_on_a_recorded_slow_path():
+    # The VO and rigid-kinematics trajectories recorded on the calibration path of case 20 of the
+    # realistic test campaign at seed 600: EM crawls to its optimum there (145 iterations) and the
+    # old cap of 100 failed a good calibration.
+    data = np.load(Path(__file__).parent / "data" / "calibration_slow_em_seed600_case20.npz")
+    vo = PoseTrajectory(data["vo_times"], data["vo_R"], data["vo_p"])
+    tcp = PoseTrajectory(data["tcp_times"], data["tcp_R"], data["tcp_p"])
+    result = calibrate(vo, tcp, CONFIG, "hybrid_mixture")
+    assert result.success, result.failure_reason
+    assert 100 < result.iterations < CONFIG.hybrid_mixture.max_iterations
+    capped = dataclasses.replace(CONFIG, hybrid_mixture=dataclasses.replace(CONFIG.hybrid_mixture, max_iterations=100))
+    slow = calibrate(vo, tcp, capped, "hybrid_mixture")
+    assert not slow.success and "did not converge" in slow.failure_reason
+    assert math.degrees(rotation_angle(slow.R_BC, result.R_BC)) < 0.05

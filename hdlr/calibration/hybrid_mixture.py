@@ -35,10 +35,13 @@ class HybridMixtureConfig:
     initial_outlier_weight: float = 0.05
     min_outlier_weight: float = 0.01
     max_outlier_weight: float = 0.5
-    # EM stops when the update moves the transform less than these, or after max_iterations.
+    # EM stops when the update moves the transform less than these, or after max_iterations
+    # (then the matching fails). Near its optimum EM converges linearly and can crawl: a
+    # realistic test-campaign path (seed 600, case 20) needed 145 iterations (0.04 s) and failed
+    # under the old cap of 100, 0.01 deg from its converged R_BC.
     tolerance_rotation: float = 1e-6  # [rad]
     tolerance_translation: float = 1e-6  # [m]
-    max_iterations: int = 100
+    max_iterations: int = 500
 
 
 @dataclasses.dataclass(frozen=True)

@@ -229,6 +229,7 @@ def calibration_summary(result, logs: RunLogs, start_time, X_TC_true: RigidTrans
         "residual_mean_abs_mm": list(1e3 * np.asarray(result.residual_mean_abs, float)),
         "residual_max_abs_mm": list(1e3 * np.asarray(result.residual_max_abs, float)),
         "matching_time_ms": float(result.matching_time_ms),
+        "iterations": int(result.iterations),
     }
     if start_time is not None:
         i = min(int(np.searchsorted(logs.t, start_time)), len(logs.t) - 1)

@@ -51,6 +51,18 @@ class ConsistencyConfig:
     # each is rejected ("awaiting confirmation"). One outlying first look then cannot lock out every
     # later, correct one (measured: 4 of 20 seed-100 campaign cases under realistic sensing).
     target_confirmations: int = 2
+    # The peg rides with the camera: its pose in C is constant. Once `peg_confirmations` consecutive
+    # peg estimates (each passing the other checks) agree within peg_track_tolerance (m; deg between
+    # their symmetry axes, the spin about which no image shows), the last of them is the peg's
+    # track; until then each is rejected ("awaiting confirmation"), and afterwards one farther than
+    # that from the track is (0 turns the check off). Measured on a realistic test-campaign case
+    # (seed 600, case 4): in some views the RGB peg pose flipped between the truth and a pose 43 mm
+    # short and 3.8 deg tilted, well inside the mount check, and the latter sent the first position
+    # command through the approach standoff onto the hole's rim. Good estimates of one case spread by
+    # under 8 mm and 0.6 deg (the RGB range error varies with the view).
+    peg_track_tolerance: float = 0.015
+    peg_track_tolerance_deg: float = 2.5
+    peg_confirmations: int = 2
 
 
 def check_slab(X_CO2: RigidTransform, R_BC: RotationMatrix, config: ConsistencyConfig) -> str:
@@ -104,6 +116,9 @@ def check_jump(X_new: RigidTransform, X_previous: RigidTransform | None,
 # and the one under which the unconfirmed slab positions before it are (a tuple of X_BO2).
 TARGET_IN_BASE = "slab_in_base"
 TARGET_CANDIDATES = "slab_candidates"
+# ... and those of the peg's track in C (an X_CO1) and of the agreeing peg estimates before it.
+PEG_TRACK = "peg_track"
+PEG_CANDIDATES = "peg_candidates"
 
 
 def confirm_target(X_BO2: RigidTransform, candidates: tuple, config: ConsistencyConfig) -> tuple[str, tuple]:
@@ -114,6 +129,36 @@ def confirm_target(X_BO2: RigidTransform, candidates: tuple, config: Consistency
     else:
         candidates = (X_BO2,)
     needed = max(1, int(config.target_confirmations))
+    if len(candidates) >= needed:
+        return "", ()
+    return f"awaiting confirmation ({len(candidates)} of {needed} looks agree)", candidates
+
+
+def peg_track_offset(X_CO1: RigidTransform, X_track: RigidTransform) -> tuple[float, float]:
+    """(distance m, angle deg between the symmetry axes) of a peg pose from the peg's track."""
+    distance = float(np.linalg.norm(X_CO1.translation() - X_track.translation()))
+    angle = math.degrees(direction_angle(X_CO1.rotation().matrix()[:, 2], X_track.rotation().matrix()[:, 2]))
+    return distance, angle
+
+
+def check_peg_track(X_CO1: RigidTransform, previous: dict, config: ConsistencyConfig) -> tuple[str, tuple | None]:
+    """The peg against its track in C: ('' or why not, the new candidate run or None when unchanged).
+    Before the track exists this is the confirmation of `peg_confirmations` agreeing estimates."""
+    if not config.peg_track_tolerance > 0:
+        return "", None
+    track = previous.get(PEG_TRACK)
+    if track is not None:
+        distance, angle = peg_track_offset(X_CO1, track)
+        if distance > config.peg_track_tolerance or angle > config.peg_track_tolerance_deg:
+            return (f"{1e3 * distance:.0f} mm, {angle:.1f} deg from its confirmed pose in the camera > "
+                    f"{1e3 * config.peg_track_tolerance:.0f} mm, {config.peg_track_tolerance_deg:g} deg"), None
+        return "", None
+    candidates = previous.get(PEG_CANDIDATES, ())
+    agrees = candidates and all(
+        d <= config.peg_track_tolerance and a <= config.peg_track_tolerance_deg
+        for d, a in (peg_track_offset(X_CO1, X) for X in candidates))
+    candidates = candidates + (X_CO1,) if agrees else (X_CO1,)
+    needed = max(1, int(config.peg_confirmations))
     if len(candidates) >= needed:
         return "", ()
     return f"awaiting confirmation ({len(candidates)} of {needed} looks agree)", candidates
@@ -154,7 +199,7 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
                     if e.valid else e for e in estimates.estimates)
         rejected = sum(e.valid for e in estimates.estimates)
         return dataclasses.replace(estimates, source=source, estimates=out), dict(previous), rejected
-    reasons, candidates = {}, None
+    reasons, candidates, peg_candidates = {}, None, None
     for estimate in estimates.estimates:
         if not estimate.valid:
             continue
@@ -169,6 +214,9 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
         else:
             why, label = "", ""
         last = previous.get(estimate.obj_id)
+        if not why and estimate.obj_id == peg_id:
+            why, peg_candidates = check_peg_track(X, previous, config)
+            label = "peg track" if why else label
         if not why and estimate.obj_id == slab_id:
             why, label = check_target_shift(X_BT @ X, previous.get(TARGET_IN_BASE), config), "target"
             if not why and previous.get(TARGET_IN_BASE) is None and config.max_target_shift > 0:
@@ -187,11 +235,15 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
     out, previous = [], dict(previous)
     if candidates is not None:
         previous[TARGET_CANDIDATES] = candidates
+    if peg_candidates is not None:
+        previous[PEG_CANDIDATES] = peg_candidates
     for estimate in estimates.estimates:
         if estimate.obj_id in reasons:
             estimate = dataclasses.replace(estimate, reason=f"rejected: {reasons[estimate.obj_id]}")
         elif estimate.valid:
             previous[estimate.obj_id] = (estimate.X_CO, estimates.stamp)
+            if estimate.obj_id == peg_id and peg_candidates == () and config.peg_track_tolerance > 0:
+                previous[PEG_TRACK] = estimate.X_CO
             if estimate.obj_id == slab_id:
                 previous[TARGET_IN_BASE] = (X_BT @ estimate.X_CO, estimates.stamp)
         out.append(estimate)

@@ -44,7 +44,7 @@ def _set(stamp, peg, slab):
 
 def _check(estimates, previous=None, X_BT_measured=X_BT, config=None):
     return consistency.check_estimates(estimates, previous or {}, X_BT_measured, X_CO1_NOMINAL,
-                                       1, 2, config or ConsistencyConfig(max_target_shift=0.0))
+                                       1, 2, config or ConsistencyConfig(max_target_shift=0.0, peg_track_tolerance=0.0))
 
 
 def test_check_estimates_accepts_remembers_and_labels():
@@ -63,7 +63,7 @@ def test_check_estimates_accepts_remembers_and_labels():
     # The pair check names the slab; the peg stays accepted.
     far = RigidTransform([0.0, 0.1, 2.99])
     far_peg = RigidTransform([0.0, 0.15, 0.45 - 0.02])
-    config = ConsistencyConfig(object_distance_range=[0.0, 1.0], max_target_shift=0.0)
+    config = ConsistencyConfig(object_distance_range=[0.0, 1.0], max_target_shift=0.0, peg_track_tolerance=0.0)
     checked, _, rejected = consistency.check_estimates(
         _set(0.3, far_peg, far), {}, X_BT, X_CO1_NOMINAL, 1, 2, config)
     assert rejected == 1 and checked.get(1).valid
@@ -71,7 +71,7 @@ def test_check_estimates_accepts_remembers_and_labels():
 
 
 def test_the_first_slab_position_needs_agreeing_looks_before_it_is_remembered():
-    config = ConsistencyConfig()
+    config = ConsistencyConfig(peg_track_tolerance=0.0)
     near = RigidTransform([0.01, 0.1, 1.0])
     # an outlier first look, then the slab twice: the outlier is never remembered
     outlier = RigidTransform([-0.7, 0.2, 2.4])
@@ -87,7 +87,7 @@ def test_the_first_slab_position_needs_agreeing_looks_before_it_is_remembered():
     assert previous[consistency.TARGET_CANDIDATES] == ()
     # one look is enough with target_confirmations 1
     checked, _, rejected = _check(_set(0.3, X_CO1_NOMINAL, SLAB),
-                                  config=ConsistencyConfig(target_confirmations=1))
+                                  config=ConsistencyConfig(target_confirmations=1, peg_track_tolerance=0.0))
     assert rejected == 0 and checked.get(2).valid
 
 
@@ -116,3 +116,36 @@ def test_check_estimates_without_kinematics_rejects_every_valid_estimate():
     assert rejected == 1 and previous == {}
     assert checked.get(1).reason == "rejected: non-finite X_BT_measured"
     assert checked.get(2).reason == "not detected: dropout"
+
+
+def test_the_peg_is_confirmed_then_held_to_its_track_in_the_camera():
+    """The peg rides with the camera: two agreeing looks make its track; an estimate 43 mm short and
+    3.8 deg tilted (a test-campaign case's RGB pose, inside the mount check) is then rejected, one a
+    few mm and tenths of a degree off, or spun about its axis, is not."""
+    # the mount check as the loop widens it for the camera's mounting tolerance (peg_check_for_mount)
+    config = ConsistencyConfig(max_target_shift=0.0, peg_mount_tolerance=0.06, peg_mount_tolerance_deg=10.0)
+    true = RigidTransform(RollPitchYaw(np.radians([1.0, -0.5, 0.0])), [0.01, 0.15, 0.45])
+    checked, previous, rejected = _check(_set(0.3, true, SLAB), config=config)
+    assert checked.get(1).reason == "rejected: peg track: awaiting confirmation (1 of 2 looks agree)"
+    assert consistency.PEG_TRACK not in previous and 1 not in previous
+    near = RigidTransform(true.rotation() @ RollPitchYaw(np.radians([0.4, 0.0, 0.0])).ToRotationMatrix(),
+                          true.translation() + [0.002, 0.0, -0.006])
+    checked, previous, rejected = _check(_set(0.6, near, SLAB), previous, config=config)
+    assert checked.get(1).valid and previous[consistency.PEG_TRACK].IsExactlyEqualTo(near)
+    tilt = RollPitchYaw(np.radians([3.8, 0.0, 0.0])).ToRotationMatrix()
+    short = RigidTransform(true.rotation() @ tilt, true.translation() - [0.0, 0.0, 0.043])
+    assert consistency.check_peg(short, X_CO1_NOMINAL, config) == ""
+    checked, after, rejected = _check(_set(0.9, short, SLAB), previous, config=config)
+    assert rejected == 1 and checked.get(1).reason == ("rejected: peg track: 37 mm, 3.4 deg from its confirmed "
+                                                          "pose in the camera > 15 mm, 2.5 deg")  # from `near`
+    assert after[consistency.PEG_TRACK].IsExactlyEqualTo(near) and after[1] == previous[1]
+    spun = RigidTransform(true.rotation() @ RollPitchYaw(0.0, 0.0, np.radians(5.0)).ToRotationMatrix(),
+                         true.translation())
+    checked, _, rejected = _check(_set(1.2, spun, SLAB), after, config=config)
+    assert rejected == 0 and checked.get(1).valid
+    # a first look that disagrees with the next starts the run again
+    checked, previous, _ = _check(_set(0.3, short, SLAB), config=config)
+    checked, previous, _ = _check(_set(0.6, true, SLAB), previous, config=config)
+    assert checked.get(1).reason.endswith("(1 of 2 looks agree)")
+    checked, previous, _ = _check(_set(0.9, near, SLAB), previous, config=config)
+    assert checked.get(1).valid and previous[consistency.PEG_TRACK].IsExactlyEqualTo(near)

@@ -26,9 +26,11 @@ def _checked(*sets, X_BT_measured=X_BT, config=None):
 
 def test_plausible_estimates_pass():
     out, rejected = _checked((X_CO1_NOMINAL, SLAB), (X_CO1_NOMINAL, SLAB))
-    # the first slab look waits for the second to confirm it (the target check's anchor)
-    assert out.get(1).valid and out.get(2).valid and rejected == 1
-    out, rejected = _checked((X_CO1_NOMINAL, SLAB), config=ConsistencyConfig(target_confirmations=1))
+    # the first look of each object waits for the second to confirm it (the slab's anchor in the
+    # base, the peg's track in the camera)
+    assert out.get(1).valid and out.get(2).valid and rejected == 2
+    out, rejected = _checked((X_CO1_NOMINAL, SLAB), config=ConsistencyConfig(target_confirmations=1,
+                                                                             peg_confirmations=1))
     assert out.get(1).valid and out.get(2).valid and rejected == 0
     assert out.source == "oracle+checked"
 

@@ -152,3 +152,35 @@ def test_an_object_riding_with_the_camera_gets_its_filtered_pose_as_it_is():
     system.X_BT_measured_input.FixValue(context, RigidTransform([4.5, 0.3, 1.5]))  # the crane moved
     simulator.AdvanceTo(0.01)
     assert estimator.priors[-1][1].IsExactlyEqualTo(X_CO1)  # not carried: it moves with the camera
+
+
+def test_a_held_prior_carries_its_gate_and_the_estimator_keeps_only_poses_inside_it():
+    import numpy as np
+    from pydrake.math import RollPitchYaw
+    from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
+
+    from hdlr.perception.priors import GatedPrior, within_gate
+    from hdlr.systems.messages import EstimateSet, ObjectEstimate
+    from hdlr.systems.pose_estimator import PoseEstimator
+
+    estimator = _Recording({1: (None, 0.0, "not detected")})
+    system = PoseEstimator(estimator, [1], 0.3, 0.0, held_ids=(1,), held_gate=(15.0, 2.5))
+    context = system.CreateDefaultContext()
+    system.color_image_input.FixValue(context, ImageRgba8U(4, 4))
+    system.depth_image_input.FixValue(context, ImageDepth32F(4, 4))
+    system.X_BT_measured_input.FixValue(context, RigidTransform([4.5, 0.0, 1.5]))
+    X_CO1 = RigidTransform([0.0, 0.15, 0.45])
+    system.filtered_estimates_input.FixValue(context, EstimateSet(0.0, 0.0, "gma", (
+        ObjectEstimate(1, X_CO1, 1.0, "", 0.0),)))
+    Simulator(system, context).AdvanceTo(0.01)
+    prior = estimator.priors[-1][1]
+    assert isinstance(prior, GatedPrior) and (prior.gate_mm, prior.gate_deg) == (15.0, 2.5)
+    assert prior.X_CO.IsExactlyEqualTo(X_CO1)
+    # Its own gate replaces the estimator's wide one; a plain prior keeps the one given.
+    R = X_CO1.rotation().matrix()
+    t = 1000.0 * X_CO1.translation()
+    tilted = RollPitchYaw(np.radians([3.8, 0.0, 0.0])).ToRotationMatrix().matrix() @ R
+    assert within_gate(R, t + [0, 0, 10.0], prior, 60.0, 10.0)
+    assert not within_gate(R, t - [0, 0, 43.0], prior, 60.0, 10.0)
+    assert not within_gate(tilted, t, prior, 60.0, 10.0)
+    assert within_gate(tilted, t - [0, 0, 43.0], X_CO1, 60.0, 10.0)

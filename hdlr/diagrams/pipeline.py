@@ -128,6 +128,15 @@ def default_calibrator(scenario: Scenario):
     raise ValueError(f"perception.odometry must be visual or oracle, got {choice!r}")
 
 
+def peg_track_gate(consistency):
+    """(mm, deg) the held peg's filtered pose gates the estimator's refined peg poses by: the peg's
+    pose in C is constant, so a pose its track check would reject never wins over one it would pass
+    (None with the track check off)."""
+    if not consistency.peg_track_tolerance > 0:
+        return None
+    return 1000.0 * consistency.peg_track_tolerance, consistency.peg_track_tolerance_deg
+
+
 def peg_check_for_mount(scenario: Scenario, X_CO1_nominal: RigidTransform):
     """The consistency settings with the peg-mount check widened by the camera mount's tolerance
     (`sensing.camera_mount`, a spec, not the seeded error): seen from a camera mounted up to a° and
@@ -157,7 +166,8 @@ def add_pipeline(builder: DiagramBuilder, scenario: Scenario, meshcat=None, esti
         estimator, ids, perception.period_s, perception.latency_s, perception.min_score,
         latency_sampler=look_latency_sampler(scenario, timing), clock_offset_s=timing.case.clock_offset_s,
         predicted_ids=(SLAB_OBJ_ID,) if perception.target_prior else (),
-        held_ids=(PEG_OBJ_ID,) if perception.peg_prior and perception.network.prior_only else ()))
+        held_ids=(PEG_OBJ_ID,) if perception.peg_prior and perception.network.prior_only else (),
+        held_gate=peg_track_gate(scenario.consistency)))
     builder.Connect(vision.pose_stream.color_output, pose_estimator.color_image_input)
     builder.Connect(vision.pose_stream.depth_output, pose_estimator.depth_image_input)
     if pose_estimator.body_poses_input is not None:

@@ -11,14 +11,12 @@ focal length, 384 px = the 640x480 stream), so every network sees objects at the
 """
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from hdlr.kinematics import direction_angle
 from hdlr.perception.depth_refinement import DepthRefinementConfig, icp_target, refine_pose_with_depth
 from hdlr.perception.edge_models import object_edges
 from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, refine_pose_with_edges
@@ -26,6 +24,7 @@ from hdlr.perception.look_geometry import depth_primitives, full_resolution_mask
 from hdlr.perception.pattern_aliases import grid_pitches_mm, resolve_aliases
 from hdlr.perception.pose_solver import PnpConfig, SquareCrop, correspondences_from_codes, solve_pnp
 from hdlr.perception.primitive_fits import model_pixels
+from hdlr.perception.priors import within_gate
 from hdlr.perception.weights import WEIGHTS_DIR, build_network, load_weights
 
 OBJECT_NAMES = {1: "peg", 2: "slab"}
@@ -284,12 +283,12 @@ class PoseEstimatorPipeline:
                             edge_support=edge.support, from_prior=True)
 
     def _within_gate(self, edge, prior, obj_id) -> bool:
-        """The refined pose lies within the prior's gate (translation, angle between z axes)."""
-        dt = np.linalg.norm(np.asarray(edge.t_CM_mm) - 1000.0 * prior.translation())
-        angle = math.degrees(direction_angle(np.asarray(edge.R_CM)[:, 2], prior.rotation().matrix()[:, 2]))
-        if OBJECT_NAMES.get(obj_id) == "slab":
-            return dt <= self.config.target_prior_gate_mm and angle <= self.config.target_prior_gate_deg
-        return dt <= self.config.prior_gate_mm and angle <= self.config.prior_gate_deg
+        """The refined pose lies within the prior's gate (translation, angle between z axes): a
+        GatedPrior's own, else the config's for the object."""
+        c = self.config
+        gate = ((c.target_prior_gate_mm, c.target_prior_gate_deg) if OBJECT_NAMES.get(obj_id) == "slab"
+                else (c.prior_gate_mm, c.prior_gate_deg))
+        return within_gate(edge.R_CM, edge.t_CM_mm, prior, *gate)
 
     def _resolve_aliases(self, obj_id, edge, rgb, K, others, prior):
         """(edge result, whether it moved to an alias) of the refined pose against its pattern

@@ -165,7 +165,7 @@ class PoseEstimator(LeafSystem):
 
     def __init__(self, estimator, obj_ids, period_s: float, latency_s: float,
                  min_score: float = 0.0, latency_sampler=None, clock_offset_s: float = 0.0,
-                 predicted_ids=(), held_ids=()):
+                 predicted_ids=(), held_ids=(), held_gate=None):
         super().__init__()
         if not period_s > 0 or latency_s < 0:
             raise ValueError("perception period must be positive and latency not negative")
@@ -192,7 +192,9 @@ class PoseEstimator(LeafSystem):
         # for the estimator (the camera taken at the nominal tcp). Needs an estimator that takes
         # priors; the inputs ``filtered_estimates`` and ``X_BT_measured`` then exist.
         # Objects that ride with the camera (the peg on the wrist): their last filtered pose is the
-        # prior as it is, replacing a fixed one (it has the mount's offsets in it).
+        # prior as it is, replacing a fixed one (it has the mount's offsets in it); with `held_gate`
+        # (mm, deg) that prior carries this gate, tighter than the nominal mount's (a GatedPrior).
+        self._held_gate = None if held_gate is None else (float(held_gate[0]), float(held_gate[1]))
         priors_ok = getattr(estimator, "supports_priors", False)
         self._predicted = tuple(int(i) for i in predicted_ids) if priors_ok else ()
         self._held = tuple(int(i) for i in held_ids) if priors_ok else ()
@@ -230,6 +232,10 @@ class PoseEstimator(LeafSystem):
         filtered = self.filtered_estimates_input.Eval(context)
         X_BT_now = self.X_BT_measured_input.Eval(context)
         priors = {obj_id: filtered.get(obj_id).X_CO for obj_id in self._held if filtered.get(obj_id).valid}
+        if self._held_gate is not None:
+            from hdlr.perception.priors import GatedPrior
+
+            priors = {obj_id: GatedPrior(X, *self._held_gate) for obj_id, X in priors.items()}
         for obj_id in self._predicted:
             estimate = filtered.get(obj_id)
             if not estimate.valid:

@@ -136,3 +136,36 @@ def test_model_pixels_are_the_silhouette_at_the_pose():
     inside = mask[pixels[:, 1].astype(int), pixels[:, 0].astype(int)]
     assert inside.mean() > 0.98
     assert len(model_pixels(estimator._raycaster(2), v, R, t + [0, 0, -2000.0], K, (720, 1280))) == 0  # behind
+
+
+def test_the_outline_corrects_a_slab_pose_one_hole_pitch_sideways_with_its_mask():
+    """A slab pose 180 mm sideways (one hole pitch: a test-campaign case's first look) and the mask
+    with it: the measured face lies half outside the mask's window, which then widens, and "fit"
+    puts the pose back on the face; a face whose measured edge pixels reach 2 px further (the
+    sensor's lateral jitter and flying pixels) still counts as the face."""
+    from hdlr.perception.primitive_fits import model_pixels
+
+    R, _ = cv2.Rodrigues(np.array([0.3, -0.25, 0.04]))
+    t = np.array([-30.0, 40.0, 1150.0])
+    depth, _, caster = _model_depth("obj_000002.ply", R, t)
+    vertices, _ = load_ply(BOP_MODELS_DIR / "obj_000002.ply")
+    alias = t + 180.0 * R[:, 0]
+    mask = model_pixels(caster, vertices, R, alias, K, depth.shape)
+    primitive = depth_primitives()[2]
+    config = DepthRefinementConfig(method="fit")
+    for measured in (depth, _widened_plane(depth, R, t, primitive, 2)):
+        fixed = refine_pose_with_depth(R, alias, measured, mask, K, caster, config, primitive=primitive)
+        assert fixed.applied
+        assert np.linalg.norm(fixed.t_CM_mm - t) < 5.0 < 175.0 < np.linalg.norm(alias - t)
+
+
+def _widened_plane(depth, R, t, primitive, pixels):
+    """The depth image with the face's plane continued `pixels` beyond its silhouette."""
+    n = R @ np.asarray(primitive.axis_M, float)
+    offset = n @ (R @ (np.asarray(primitive.axis_M, float) * primitive.size_mm) + t)
+    grown = cv2.dilate((depth > 0).astype(np.uint8), np.ones((2 * pixels + 1, 2 * pixels + 1), np.uint8))
+    v, u = np.nonzero(grown & (depth == 0))
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(len(u))], axis=1)
+    out = depth.copy()
+    out[v, u] = offset / (rays @ n)
+    return out

@@ -73,6 +73,9 @@ class DepthRefinementConfig:
     # Outline fit: the face's rectangle comes from the patch's pixels within this (px) of its
     # boundary (those that can be on its convex hull; a wider band gives the same rectangle).
     outline_band_px: int = 4
+    # ... and its measured size may exceed the face's by 3 % and this many pixels (at its range): the
+    # sensor's lateral jitter and flying pixels widen its hull (px).
+    outline_excess_px: float = 4.0
 
     def validate(self):
         if self.method not in METHODS + ("auto",):

@@ -85,29 +85,21 @@ def fit_outline(R, t, depth_mm, K, bounds, plane, primitive, config):
     normal, offset = plane
     h, w = depth_mm.shape
     lo, hi = bounds  # the mask's pixel bounds (u, v)
-    margin = 0.1 * (hi - lo) + 4
-    x0, y0 = np.maximum(np.floor(lo - margin).astype(int), 0)
-    x1, y1 = np.minimum(np.ceil(hi + margin).astype(int), [w - 1, h - 1])
-    z = depth_mm[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
-    z[~np.isfinite(z)] = 0.0
-    # normal . (ray * z) with ray = ((u - cx) / fx, (v - cy) / fy, 1): separable in u and v, so no
-    # (H, W, 3) point image is needed for the plane test.
-    a = normal[0] * (np.arange(x0, x1 + 1) - K[0, 2]) / K[0, 0]
-    b = normal[1] * (np.arange(y0, y1 + 1) - K[1, 2]) / K[1, 1] + normal[2]
-    # Stereo-like noise grows with z^2 (about 1.3 mm at 1 m): the band widens with it.
-    band = np.maximum(config.fit_inlier_mm, (3 * 1.3e-6) * (z * z))
-    on_plane = ((np.abs(z * (b[:, None] + a[None, :]) - offset) < band) & (z > 0)).astype(np.uint8)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(on_plane, connectivity=4)
-    if count < 2:
-        return R, t
-    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    # A patch touching the window's image-border side is cut off: its outline is not the face's.
-    sx, sy, sw, sh = stats[largest, :4]
-    if (x0 + sx <= 0) or (y0 + sy <= 0) or (x0 + sx + sw >= w) or (y0 + sy + sh >= h):
+    # The search window: the mask's bounds and a 10 % margin; a patch cut by the window (not by the
+    # image) is searched again in a window one mask size wider on each side: a pose one hole pitch
+    # off (a test-campaign case: the slab 180 mm sideways, its mask with it) has the face half
+    # outside the first window, and its outline is what corrects it.
+    for margin in (0.1 * (hi - lo) + 4, (hi - lo) + 4):
+        found = _plane_patch(depth_mm, K, normal, offset, lo - margin, hi + margin, config)
+        if found is None:
+            return R, t
+        z, x0, y0, patch, cut_by_window = found
+        if not cut_by_window:
+            break
+    else:
         return R, t
     # The rectangle only depends on the patch's convex hull (in plane coordinates): its pixels within
     # `outline_band_px` of the patch's boundary (the depth noise moves points by well under that).
-    patch = (labels == largest).astype(np.uint8)
     band_px = max(1, int(config.outline_band_px))
     inner = cv2.erode(patch, np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8),
                       borderType=cv2.BORDER_CONSTANT, borderValue=0)
@@ -123,9 +115,14 @@ def fit_outline(R, t, depth_mm, K, bounds, plane, primitive, config):
     phi = np.radians(angle) if a >= b else np.radians(angle + 90.0)
     long_side, short_side = max(a, b), min(a, b)
     size_x, size_y = max(primitive.outline_mm), min(primitive.outline_mm)
-    # The pixel footprint makes the patch about one pixel smaller than the face.
-    if abs(long_side - size_x) > 0.03 * size_x or abs(short_side - size_y) > 0.03 * size_y:
-        return R, t
+    # The pixel footprint makes the patch about one pixel smaller than the face; the sensor's lateral
+    # jitter and flying pixels at the face's edges make its hull larger by up to outline_excess_px
+    # (realistic sensing, a test-campaign case: 309 x 405 mm for the 300 x 400 mm face at 1.17 m).
+    # Smaller by more than 3 %, it is occluded or cut; larger by more, it is not the face alone.
+    excess_mm = config.outline_excess_px * float(np.median(zb)) / K[0, 0]
+    for side, size in ((long_side, size_x), (short_side, size_y)):
+        if not -0.03 * size <= side - size <= 0.03 * size + excess_mm:
+            return R, t
     if np.cos(phi) < 0:  # the rectangle's two long directions: take the one closer to RGB's x axis
         phi += np.pi
     x_axis = np.cos(phi) * e1 + np.sin(phi) * e2
@@ -199,3 +196,34 @@ def model_pixels(raycaster, vertices, R_CM, t_CM_mm, K, shape, max_pixels: int =
     pixels = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
     hit, _ = raycaster.cast(pixels, K, R_CM, t_CM_mm)
     return pixels[hit]
+
+
+def _plane_patch(depth_mm, K, normal, offset, lo, hi, config):
+    """The largest connected patch of pixels in the window [lo, hi] (u, v) whose depth lies on the
+    plane (normal . p = offset): (window depth, x0, y0, patch mask, whether the patch touches a side
+    of the window inside the image); None without one or when the image border cuts it (its outline
+    is then not the face's)."""
+    import cv2
+
+    h, w = depth_mm.shape
+    x0, y0 = np.maximum(np.floor(lo).astype(int), 0)
+    x1, y1 = np.minimum(np.ceil(hi).astype(int), [w - 1, h - 1])
+    z = depth_mm[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
+    z[~np.isfinite(z)] = 0.0
+    # normal . (ray * z) with ray = ((u - cx) / fx, (v - cy) / fy, 1): separable in u and v, so no
+    # (H, W, 3) point image is needed for the plane test.
+    a = normal[0] * (np.arange(x0, x1 + 1) - K[0, 2]) / K[0, 0]
+    b = normal[1] * (np.arange(y0, y1 + 1) - K[1, 2]) / K[1, 1] + normal[2]
+    # Stereo-like noise grows with z^2 (about 1.3 mm at 1 m): the band widens with it.
+    band = np.maximum(config.fit_inlier_mm, (3 * 1.3e-6) * (z * z))
+    on_plane = ((np.abs(z * (b[:, None] + a[None, :]) - offset) < band) & (z > 0)).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(on_plane, connectivity=4)
+    if count < 2:
+        return None
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    sx, sy, sw, sh = stats[largest, :4]
+    u0, v0, u1, v1 = x0 + sx, y0 + sy, x0 + sx + sw - 1, y0 + sy + sh - 1
+    if u0 <= 0 or v0 <= 0 or u1 >= w - 1 or v1 >= h - 1:
+        return None
+    cut_by_window = u0 <= x0 or v0 <= y0 or u1 >= x1 or v1 >= y1
+    return z, x0, y0, (labels == largest).astype(np.uint8), cut_by_window

@@ -27,6 +27,9 @@ def register(subparsers) -> argparse.ArgumentParser:
                         help="the methods of --depth-method auto for the peg and the slab, e.g. 'icp,fit' "
                              "(the ideal world's best); default: DepthRefinementConfig.auto_methods "
                              "(none,fit)")
+    parser.add_argument("--detection-candidates", type=int, default=None,
+                        help="heatmap peaks tried per object while the pose is not verified "
+                             "(default: EstimatorConfig.detection_candidates)")
     parser.add_argument("--weights", default=None, help="weights folder (default: the shipped hdlr/models/weights)")
     parser.add_argument("--max-images", type=int, default=None, help="evaluate only the first N images")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
@@ -45,6 +48,8 @@ def run(args) -> int:
     if args.rgb_refine is not None:
         config.rgb_refine = args.rgb_refine
     config.depth.method = args.depth_method
+    if args.detection_candidates is not None:
+        config.detection_candidates = max(1, args.detection_candidates)
     if args.auto_methods:
         methods = [m.strip() for m in args.auto_methods.split(",")]
         if len(methods) != 2:
@@ -60,6 +65,7 @@ def run(args) -> int:
              "sensing": sensing_of(dataset_config), "mode": pose_mode(config),
              "dataset_seed": dataset_config.get("seed"), "weights": str(args.weights or WEIGHTS_DIR),
              "rgb_refine": config.rgb_refine, "depth_refine": args.depth_refine,
+             "detection_candidates": config.detection_candidates,
              "depth_method": args.depth_method if args.depth_refine else None,
              "depth_auto_methods": dict(config.depth.auto_methods)
              if args.depth_refine and args.depth_method == "auto" else None,

@@ -48,8 +48,11 @@ class EstimatorConfig:
     # The detector forwards its best box per object (as the paper does); when the pose from it is not
     # confirmed by the image (edge support below `min_verification`, or no pose), up to this many
     # further peaks of the object's heatmap are tried and the best-scoring verified pose is kept (a
-    # grey, metal-looking box in the scene can outscore a partly hidden slab). 1 turns this off.
-    detection_candidates: int = 3
+    # grey, metal-looking box in the scene can outscore a partly hidden slab). 1 turns this off. 6:
+    # in a realistic test-campaign view (seed 600, case 11: the slab between two pillars, the peg
+    # over its middle) the slab's box was the 4th and 7th peak (scores 0.05, 0.04); on 200 realistic
+    # development images 3 and 6 gave the same estimates (the extra peaks are tried only then).
+    detection_candidates: int = 6
     min_verification: float = 0.6
     # With a prior pose, refined poses farther from it than this are dropped (mm; degrees between the
     # z axes, the peg's symmetry axis): the prior's own uncertainty (the pipeline's peg mount check

@@ -13,7 +13,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
 from hdlr.alignment import is_finite_pose
-from hdlr.kinematics import direction_angle, rotation_angle
+from hdlr.kinematics import axis_offset, direction_angle, rotation_angle
 
 
 # A scenario section, read by yaml_load_typed: its field types must stay real types here (no
@@ -136,9 +136,8 @@ def confirm_target(X_BO2: RigidTransform, candidates: tuple, config: Consistency
 
 def peg_track_offset(X_CO1: RigidTransform, X_track: RigidTransform) -> tuple[float, float]:
     """(distance m, angle deg between the symmetry axes) of a peg pose from the peg's track."""
-    distance = float(np.linalg.norm(X_CO1.translation() - X_track.translation()))
-    angle = math.degrees(direction_angle(X_CO1.rotation().matrix()[:, 2], X_track.rotation().matrix()[:, 2]))
-    return distance, angle
+    return axis_offset(X_CO1.translation(), X_CO1.rotation().matrix(), X_track.translation(),
+                       X_track.rotation().matrix())
 
 
 def check_peg_track(X_CO1: RigidTransform, previous: dict, config: ConsistencyConfig) -> tuple[str, tuple | None]:

@@ -80,6 +80,13 @@ def direction_angle(a, b) -> float:
     return math.acos(float(np.clip(cos_angle, -1.0, 1.0)))
 
 
+def axis_offset(p_a, R_a, p_b, R_b) -> tuple[float, float]:
+    """(distance between the positions, angle in deg between the z axes) of two poses of an object
+    symmetric about its z axis (the peg): the spin about that axis is not compared."""
+    distance = float(np.linalg.norm(np.asarray(p_a, dtype=float) - np.asarray(p_b, dtype=float)))
+    return distance, math.degrees(direction_angle(np.asarray(R_a)[:, 2], np.asarray(R_b)[:, 2]))
+
+
 _I3 = np.eye(3)
 
 

@@ -10,11 +10,8 @@ with a `GatedPrior`, and refined poses outside its tighter gate are dropped.
 from __future__ import annotations
 
 import dataclasses
-import math
 
-import numpy as np
-
-from hdlr.kinematics import direction_angle
+from hdlr.kinematics import axis_offset
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +34,5 @@ def within_gate(R_CM, t_CM_mm, prior, gate_mm: float, gate_deg: float) -> bool:
     """The pose (R, t mm) lies within the prior's gate: its own for a GatedPrior, else the one given."""
     if isinstance(prior, GatedPrior):
         gate_mm, gate_deg = prior.gate_mm, prior.gate_deg
-    dt = np.linalg.norm(np.asarray(t_CM_mm) - 1000.0 * prior.translation())
-    angle = math.degrees(direction_angle(np.asarray(R_CM)[:, 2], prior.rotation().matrix()[:, 2]))
-    return bool(dt <= gate_mm and angle <= gate_deg)
+    dt, angle = axis_offset(t_CM_mm, R_CM, 1000.0 * prior.translation(), prior.rotation().matrix())
+    return dt <= gate_mm and angle <= gate_deg

@@ -13,7 +13,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
 from hdlr.alignment import is_finite_pose
-from hdlr.kinematics import axis_offset, direction_angle, rotation_angle
+from hdlr.kinematics import axis_offset, direction_angle, rotation_angle, so3_exp
 
 
 # A scenario section, read by yaml_load_typed: its field types must stay real types here (no
@@ -46,6 +46,16 @@ class ConsistencyConfig:
     # mistaken for the slab after a move does not (measured under realistic sensing: a box 2.4 m
     # away won every look after the first orientation command, and the crane followed it).
     max_target_shift: float = 0.15
+    # ... and its normal (+z of O2) in the base within this angle of the remembered one's (deg; 0
+    # turns the check off). What is remembered is the slab's track in the base: the robust mean
+    # (median position, median normal) of the last `target_track_window` accepted slabs, so that a
+    # slowly drifting wrong fit cannot walk it away. Measured on an RGB-only test case (seed 701,
+    # case 5): during the calibration path the RGB slab pose slid, look by look, into a mode 7 deg
+    # tilted and 36 mm short (inside the shift check), the first position command followed it, and
+    # later fits walked the last accepted slab 0.3 m away in steps under 0.15 m each. Views of one
+    # case differ by under 1.5 deg here (the camera's mount error seen through the crane's turns).
+    max_target_turn_deg: float = 3.0
+    target_track_window: int = 30
     # The first slab position the check remembers must be confirmed: this many consecutive slab
     # estimates (each passing the other checks) within max_target_shift of each other; until then
     # each is rejected ("awaiting confirmation"). One outlying first look then cannot lock out every
@@ -53,16 +63,24 @@ class ConsistencyConfig:
     target_confirmations: int = 2
     # The peg rides with the camera: its pose in C is constant. Once `peg_confirmations` consecutive
     # peg estimates (each passing the other checks) agree within peg_track_tolerance (m; deg between
-    # their symmetry axes, the spin about which no image shows), the last of them is the peg's
-    # track; until then each is rejected ("awaiting confirmation"), and afterwards one farther than
-    # that from the track is (0 turns the check off). Measured on a realistic test-campaign case
-    # (seed 600, case 4): in some views the RGB peg pose flipped between the truth and a pose 43 mm
-    # short and 3.8 deg tilted, well inside the mount check, and the latter sent the first position
-    # command through the approach standoff onto the hole's rim. Good estimates of one case spread by
-    # under 8 mm and 0.6 deg (the RGB range error varies with the view).
+    # their symmetry axes, the spin about which no image shows), the peg has a track: the robust mean
+    # (median position, median symmetry axis) of the last `peg_track_window` accepted peg estimates.
+    # Until then each is rejected ("awaiting confirmation"), and afterwards one farther than that
+    # from the track is (0 turns the check off). Measured on a realistic test-campaign case (seed
+    # 600, case 4): in some views the RGB peg pose flipped between the truth and a pose 43 mm short
+    # and 3.8 deg tilted, well inside the mount check, and the latter sent the first position command
+    # through the approach standoff onto the hole's rim. The RGB range error varies with the view
+    # (seed 700, case 12: accepted estimates from -6.9 to +9.0 mm in camera z), so the track is the
+    # mean over views rather than one look, which a view ~20 mm off would otherwise lock out.
     peg_track_tolerance: float = 0.015
     peg_track_tolerance_deg: float = 2.5
     peg_confirmations: int = 2
+    peg_track_window: int = 30
+    # With a track, a peg estimate that is rejected, missing or non-finite is replaced by the track
+    # (a valid estimate whose note says so): the peg is rigidly held, so its track is its pose in C,
+    # and a still look whose every peg estimate is refused no longer ends in "vision lost" (seed 700,
+    # case 12).
+    peg_track_stand_in: bool = True
 
 
 def check_slab(X_CO2: RigidTransform, R_BC: RotationMatrix, config: ConsistencyConfig) -> str:
@@ -112,12 +130,16 @@ def check_jump(X_new: RigidTransform, X_previous: RigidTransform | None,
     return ""
 
 
-# The key of `previous` (check_estimates) under which the last accepted slab pose in the base is kept,
-# and the one under which the unconfirmed slab positions before it are (a tuple of X_BO2).
+# The key of `previous` (check_estimates) under which the slab's track in the base is kept ((X_BO2,
+# stamp of the last accepted)), the one of the accepted slab poses it is the mean of, and the one
+# under which the unconfirmed slab positions before it are (a tuple of X_BO2).
 TARGET_IN_BASE = "slab_in_base"
+TARGET_ACCEPTED = "slab_accepted"
 TARGET_CANDIDATES = "slab_candidates"
-# ... and those of the peg's track in C (an X_CO1) and of the agreeing peg estimates before it.
+# ... and those of the peg's track in C (an X_CO1), the accepted peg estimates it is the mean of, and
+# the agreeing peg estimates before it was confirmed.
 PEG_TRACK = "peg_track"
+PEG_ACCEPTED = "peg_accepted"
 PEG_CANDIDATES = "peg_candidates"
 
 
@@ -163,14 +185,37 @@ def check_peg_track(X_CO1: RigidTransform, previous: dict, config: ConsistencyCo
     return f"awaiting confirmation ({len(candidates)} of {needed} looks agree)", candidates
 
 
-def check_target_shift(X_BO2: RigidTransform, last, config: ConsistencyConfig) -> str:
-    """The slab's base-frame position against the last accepted one ((X_BO2, stamp) or None)."""
-    if last is None or not config.max_target_shift > 0:
+def robust_mean_pose(accepted: tuple) -> RigidTransform:
+    """The robust mean of accepted poses (the peg's in C, the slab's in B): their median position,
+    and the latest one's rotation turned (least rotation) so that its z axis (the peg's symmetry
+    axis, the slab's normal) is their median z axis."""
+    p = np.median([X.translation() for X in accepted], axis=0)
+    R_last = accepted[-1].rotation().matrix()
+    axis = np.median([X.rotation().matrix()[:, 2] for X in accepted], axis=0)
+    axis = axis / np.linalg.norm(axis) if np.linalg.norm(axis) > 1e-9 else R_last[:, 2]
+    turn = np.cross(R_last[:, 2], axis)
+    angle = math.atan2(np.linalg.norm(turn), float(np.dot(R_last[:, 2], axis)))
+    R_turn = so3_exp(turn / np.linalg.norm(turn) * angle) if np.linalg.norm(turn) > 1e-12 else np.eye(3)
+    return RigidTransform(RotationMatrix(R_turn @ R_last), p)
+
+
+def track_stand_in(estimate, track: RigidTransform):
+    """The peg's track in place of an estimate that cannot be used (its note says why)."""
+    why = estimate.reason or "non-finite pose"
+    return dataclasses.replace(estimate, X_CO=RigidTransform(track), reason="", note=f"peg track stand-in ({why})")
+
+
+def check_target_shift(X_BO2: RigidTransform, track, config: ConsistencyConfig) -> str:
+    """The slab's base-frame pose against its track ((X_BO2, stamp) or None)."""
+    if track is None or not config.max_target_shift > 0:
         return ""
-    shift = float(np.linalg.norm(X_BO2.translation() - last[0].translation()))
+    shift = float(np.linalg.norm(X_BO2.translation() - track[0].translation()))
     if shift > config.max_target_shift:
-        return (f"{1e3 * shift:.0f} mm in the base from the last accepted slab > "
+        return (f"{1e3 * shift:.0f} mm in the base from the confirmed slab > "
                 f"{1e3 * config.max_target_shift:.0f} mm")
+    turn = math.degrees(direction_angle(X_BO2.rotation().matrix()[:, 2], track[0].rotation().matrix()[:, 2]))
+    if config.max_target_turn_deg > 0 and turn > config.max_target_turn_deg:
+        return f"normal {turn:.1f} deg in the base from the confirmed slab's > {config.max_target_turn_deg:g} deg"
     return ""
 
 
@@ -199,6 +244,8 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
         rejected = sum(e.valid for e in estimates.estimates)
         return dataclasses.replace(estimates, source=source, estimates=out), dict(previous), rejected
     reasons, candidates, peg_candidates = {}, None, None
+    # the agreeing looks a confirmation completes
+    peg_run, slab_run = previous.get(PEG_CANDIDATES, ()), previous.get(TARGET_CANDIDATES, ())
     for estimate in estimates.estimates:
         if not estimate.valid:
             continue
@@ -236,15 +283,27 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
         previous[TARGET_CANDIDATES] = candidates
     if peg_candidates is not None:
         previous[PEG_CANDIDATES] = peg_candidates
+    track_on = config.peg_track_tolerance > 0
     for estimate in estimates.estimates:
         if estimate.obj_id in reasons:
             estimate = dataclasses.replace(estimate, reason=f"rejected: {reasons[estimate.obj_id]}")
         elif estimate.valid:
             previous[estimate.obj_id] = (estimate.X_CO, estimates.stamp)
-            if estimate.obj_id == peg_id and peg_candidates == () and config.peg_track_tolerance > 0:
-                previous[PEG_TRACK] = estimate.X_CO
+            if estimate.obj_id == peg_id and track_on and (peg_candidates == () or PEG_TRACK in previous):
+                window = max(1, int(config.peg_track_window))
+                accepted = previous.get(PEG_ACCEPTED, peg_run if peg_candidates == () else ())
+                accepted = (accepted + (estimate.X_CO,))[-window:]
+                previous[PEG_ACCEPTED] = accepted
+                previous[PEG_TRACK] = robust_mean_pose(accepted)
             if estimate.obj_id == slab_id:
-                previous[TARGET_IN_BASE] = (X_BT @ estimate.X_CO, estimates.stamp)
+                window = max(1, int(config.target_track_window))
+                accepted = previous.get(TARGET_ACCEPTED, slab_run if candidates == () else ())
+                accepted = (accepted + (X_BT @ estimate.X_CO,))[-window:]
+                previous[TARGET_ACCEPTED] = accepted
+                previous[TARGET_IN_BASE] = (robust_mean_pose(accepted), estimates.stamp)
+        if (estimate.obj_id == peg_id and not estimate.valid and track_on and config.peg_track_stand_in
+                and PEG_TRACK in previous):
+            estimate = track_stand_in(estimate, previous[PEG_TRACK])
         out.append(estimate)
     checked = dataclasses.replace(estimates, source=source, estimates=tuple(out))
     return checked, previous, len(reasons)

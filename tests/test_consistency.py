@@ -1,6 +1,7 @@
 """The plausibility checks and the ConsistencyChecker's step, without a simulator."""
 
 import numpy as np
+import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from hdlr import consistency
@@ -83,7 +84,9 @@ def test_the_first_slab_position_needs_agreeing_looks_before_it_is_remembered():
     assert rejected == 1 and checked.get(2).reason.endswith("(1 of 2 looks agree)")
     checked, previous, rejected = _check(_set(0.9, X_CO1_NOMINAL, near), previous, config=config)
     assert rejected == 0 and checked.get(2).valid
-    assert previous[consistency.TARGET_IN_BASE][0].IsNearlyEqualTo(X_BT @ near, 1e-12)
+    # the track: the median of the two confirming looks
+    np.testing.assert_allclose(previous[consistency.TARGET_IN_BASE][0].translation(),
+                               X_BT @ ((SLAB.translation() + near.translation()) / 2), atol=1e-12)
     assert previous[consistency.TARGET_CANDIDATES] == ()
     # one look is enough with target_confirmations 1
     checked, _, rejected = _check(_set(0.3, X_CO1_NOMINAL, SLAB),
@@ -108,6 +111,34 @@ def test_the_slab_may_not_move_in_the_base_however_old_the_last_look():
     assert rejected == 0 and checked.get(2).valid
 
 
+def test_the_slab_track_is_a_robust_mean_and_a_tilted_or_drifting_fit_is_rejected():
+    """Seed 701, case 5 (RGB-only): the slab's fit slid into a mode 7 deg tilted and 36 mm short,
+    then walked away in steps under the shift limit. Against the median of the accepted slabs in the
+    base, the tilted one is rejected by its normal and the walk cannot move the track."""
+    config = ConsistencyConfig(peg_track_tolerance=0.0, target_track_window=5)
+    previous, stamp = {}, 0.0
+    for dx in (0.0, 0.001, -0.002, 0.002, 0.0, -0.001):
+        stamp += 0.3
+        checked, previous, rejected = _check(_set(stamp, X_CO1_NOMINAL, RigidTransform(
+            SLAB.translation() + [dx, 0.0, 0.0])), previous, config=config)
+    assert rejected == 0 and len(previous[consistency.TARGET_ACCEPTED]) == 5
+    track = previous[consistency.TARGET_IN_BASE][0]
+    tilted = RigidTransform(_R([7.0, 0.0, 0.0]), SLAB.translation() - [0.0, 0.0, 0.036])
+    checked, _, rejected = _check(_set(stamp + 0.3, X_CO1_NOMINAL, tilted), previous, config=config)
+    assert rejected == 1 and checked.get(2).reason == (
+        "rejected: target: normal 7.0 deg in the base from the confirmed slab's > 3 deg")
+    slight = RigidTransform(_R([2.0, 0.0, 0.0]), SLAB.translation())
+    checked, _, rejected = _check(_set(stamp + 0.3, X_CO1_NOMINAL, slight), previous, config=config)
+    assert rejected == 0
+    # a walk in steps of 0.1 m: each step passes the last one's shift, not the track's
+    for step in (1, 2, 3):
+        stamp += 0.3
+        walk = RigidTransform(SLAB.translation() + [0.0, 0.0, 0.1 * step])
+        checked, previous, rejected = _check(_set(stamp, X_CO1_NOMINAL, walk), previous, config=config)
+    assert rejected == 1 and "in the base from the confirmed slab > 150 mm" in checked.get(2).reason
+    assert np.linalg.norm(previous[consistency.TARGET_IN_BASE][0].translation() - track.translation()) < 0.003
+
+
 def test_check_estimates_without_kinematics_rejects_every_valid_estimate():
     estimates = EstimateSet(0.3, 0.6, "oracle", (
         ObjectEstimate(1, X_CO1_NOMINAL, 1.0, "", 0.3),
@@ -119,11 +150,13 @@ def test_check_estimates_without_kinematics_rejects_every_valid_estimate():
 
 
 def test_the_peg_is_confirmed_then_held_to_its_track_in_the_camera():
-    """The peg rides with the camera: two agreeing looks make its track; an estimate 43 mm short and
-    3.8 deg tilted (a test-campaign case's RGB pose, inside the mount check) is then rejected, one a
-    few mm and tenths of a degree off, or spun about its axis, is not."""
+    """The peg rides with the camera: two agreeing looks make its track, the robust mean of the
+    accepted peg estimates; an estimate 43 mm short and 3.8 deg tilted (a test-campaign case's RGB
+    pose, inside the mount check) is then rejected and the track stands in for it, one a few mm and
+    tenths of a degree off, or spun about its axis, is accepted."""
     # the mount check as the loop widens it for the camera's mounting tolerance (peg_check_for_mount)
-    config = ConsistencyConfig(max_target_shift=0.0, peg_mount_tolerance=0.06, peg_mount_tolerance_deg=10.0)
+    config = ConsistencyConfig(max_target_shift=0.0, peg_mount_tolerance=0.06, peg_mount_tolerance_deg=10.0,
+                               peg_track_stand_in=False)
     true = RigidTransform(RollPitchYaw(np.radians([1.0, -0.5, 0.0])), [0.01, 0.15, 0.45])
     checked, previous, rejected = _check(_set(0.3, true, SLAB), config=config)
     assert checked.get(1).reason == "rejected: peg track: awaiting confirmation (1 of 2 looks agree)"
@@ -131,21 +164,59 @@ def test_the_peg_is_confirmed_then_held_to_its_track_in_the_camera():
     near = RigidTransform(true.rotation() @ RollPitchYaw(np.radians([0.4, 0.0, 0.0])).ToRotationMatrix(),
                           true.translation() + [0.002, 0.0, -0.006])
     checked, previous, rejected = _check(_set(0.6, near, SLAB), previous, config=config)
-    assert checked.get(1).valid and previous[consistency.PEG_TRACK].IsExactlyEqualTo(near)
+    track = previous[consistency.PEG_TRACK]
+    assert checked.get(1).valid and len(previous[consistency.PEG_ACCEPTED]) == 2
+    # the median of the two confirming looks: half way, its axis between theirs
+    np.testing.assert_allclose(track.translation(), true.translation() + [0.001, 0.0, -0.003], atol=1e-12)
+    assert consistency.peg_track_offset(track, true)[1] == pytest.approx(0.2, abs=0.01)
     tilt = RollPitchYaw(np.radians([3.8, 0.0, 0.0])).ToRotationMatrix()
     short = RigidTransform(true.rotation() @ tilt, true.translation() - [0.0, 0.0, 0.043])
     assert consistency.check_peg(short, X_CO1_NOMINAL, config) == ""
     checked, after, rejected = _check(_set(0.9, short, SLAB), previous, config=config)
-    assert rejected == 1 and checked.get(1).reason == ("rejected: peg track: 37 mm, 3.4 deg from its confirmed "
-                                                          "pose in the camera > 15 mm, 2.5 deg")  # from `near`
-    assert after[consistency.PEG_TRACK].IsExactlyEqualTo(near) and after[1] == previous[1]
+    assert rejected == 1 and checked.get(1).reason == ("rejected: peg track: 40 mm, 3.6 deg from its confirmed "
+                                                          "pose in the camera > 15 mm, 2.5 deg")
+    assert after[consistency.PEG_TRACK].IsExactlyEqualTo(track) and after[1] == previous[1]
     spun = RigidTransform(true.rotation() @ RollPitchYaw(0.0, 0.0, np.radians(5.0)).ToRotationMatrix(),
                          true.translation())
-    checked, _, rejected = _check(_set(1.2, spun, SLAB), after, config=config)
-    assert rejected == 0 and checked.get(1).valid
+    checked, after, rejected = _check(_set(1.2, spun, SLAB), after, config=config)
+    assert rejected == 0 and checked.get(1).valid and len(after[consistency.PEG_ACCEPTED]) == 3
     # a first look that disagrees with the next starts the run again
     checked, previous, _ = _check(_set(0.3, short, SLAB), config=config)
     checked, previous, _ = _check(_set(0.6, true, SLAB), previous, config=config)
     assert checked.get(1).reason.endswith("(1 of 2 looks agree)")
     checked, previous, _ = _check(_set(0.9, near, SLAB), previous, config=config)
-    assert checked.get(1).valid and previous[consistency.PEG_TRACK].IsExactlyEqualTo(near)
+    assert checked.get(1).valid and len(previous[consistency.PEG_ACCEPTED]) == 2
+
+
+def test_the_peg_track_is_a_robust_mean_and_stands_in_for_refused_or_missing_pegs():
+    """Seed 700, case 12: accepted peg estimates spread over -6.9 ... +9.0 mm in camera z from view to
+    view, and a view ~20 mm off the truth then refused every estimate ("vision lost"). The track is
+    the median of the accepted looks (one outlier inside the tolerance does not move it), and with a
+    track a refused, missing or non-finite peg estimate is replaced by it, saying so in its note."""
+    config = ConsistencyConfig(max_target_shift=0.0, peg_mount_tolerance=0.06, peg_mount_tolerance_deg=10.0,
+                               peg_track_window=4)
+    true = RigidTransform(RollPitchYaw(np.radians([1.0, -0.5, 0.0])), [0.01, 0.15, 0.45])
+    previous, stamp = {}, 0.0
+    for dz in (-0.0057, 0.002, 0.009, -0.003, 0.0, 0.012):  # the view-dependent range error
+        stamp += 0.3
+        checked, previous, rejected = _check(_set(stamp, RigidTransform(true.rotation(), true.translation()
+                                                                        + [0.0, 0.0, dz]), SLAB), previous,
+                                             config=config)
+    assert rejected == 0 and len(previous[consistency.PEG_ACCEPTED]) == 4  # the window
+    track = previous[consistency.PEG_TRACK]
+    assert abs(track.translation()[2] - true.translation()[2] - 0.0045) < 1e-9  # median of 9, -3, 0, 12 mm
+    off = RigidTransform(true.rotation(), true.translation() + [0.0, 0.0, 0.0245])
+    checked, after, rejected = _check(_set(stamp + 0.3, off, SLAB), previous, config=config)
+    peg = checked.get(1)
+    assert rejected == 1 and peg.valid and peg.X_CO.IsExactlyEqualTo(track)
+    assert peg.note.startswith("peg track stand-in (rejected: peg track: 20 mm")
+    assert after[consistency.PEG_TRACK].IsExactlyEqualTo(track)  # a stand-in does not feed the track
+    for raw in (ObjectEstimate(1, None, 0.0, "not detected: score 0.01 below 0.02", stamp + 0.6),
+                ObjectEstimate(1, RigidTransform(RotationMatrix(), [np.nan, 0, 0.4]), 0.9, "", stamp + 0.6)):
+        checked, _, _ = _check(EstimateSet(stamp + 0.6, stamp + 0.9, "network", (
+            raw, ObjectEstimate(2, SLAB, 0.7, "", stamp + 0.6))), after, config=config)
+        assert checked.get(1).valid and checked.get(1).X_CO.IsExactlyEqualTo(track)
+        assert checked.get(1).note.startswith("peg track stand-in (")
+    # no track yet: nothing stands in
+    checked, _, _ = _check(_set(0.3, off, SLAB), config=config)
+    assert not checked.get(1).valid

@@ -199,6 +199,14 @@ def robust_mean_pose(accepted: tuple) -> RigidTransform:
     return RigidTransform(RotationMatrix(R_turn @ R_last), p)
 
 
+def _track_update(previous: dict, key: str, X: RigidTransform, confirming: tuple, window: int) -> RigidTransform:
+    """Appends an accepted pose to the window under `key` (started from the looks that confirmed
+    it), keeps the last `window`, and returns their robust mean."""
+    accepted = (previous.get(key, confirming) + (X,))[-max(1, int(window)):]
+    previous[key] = accepted
+    return robust_mean_pose(accepted)
+
+
 def track_stand_in(estimate, track: RigidTransform):
     """The peg's track in place of an estimate that cannot be used (its note says why)."""
     why = estimate.reason or "non-finite pose"
@@ -209,11 +217,11 @@ def check_target_shift(X_BO2: RigidTransform, track, config: ConsistencyConfig) 
     """The slab's base-frame pose against its track ((X_BO2, stamp) or None)."""
     if track is None or not config.max_target_shift > 0:
         return ""
-    shift = float(np.linalg.norm(X_BO2.translation() - track[0].translation()))
+    shift, turn = axis_offset(X_BO2.translation(), X_BO2.rotation().matrix(), track[0].translation(),
+                              track[0].rotation().matrix())  # the slab's normal is its z axis
     if shift > config.max_target_shift:
         return (f"{1e3 * shift:.0f} mm in the base from the confirmed slab > "
                 f"{1e3 * config.max_target_shift:.0f} mm")
-    turn = math.degrees(direction_angle(X_BO2.rotation().matrix()[:, 2], track[0].rotation().matrix()[:, 2]))
     if config.max_target_turn_deg > 0 and turn > config.max_target_turn_deg:
         return f"normal {turn:.1f} deg in the base from the confirmed slab's > {config.max_target_turn_deg:g} deg"
     return ""
@@ -290,17 +298,12 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
         elif estimate.valid:
             previous[estimate.obj_id] = (estimate.X_CO, estimates.stamp)
             if estimate.obj_id == peg_id and track_on and (peg_candidates == () or PEG_TRACK in previous):
-                window = max(1, int(config.peg_track_window))
-                accepted = previous.get(PEG_ACCEPTED, peg_run if peg_candidates == () else ())
-                accepted = (accepted + (estimate.X_CO,))[-window:]
-                previous[PEG_ACCEPTED] = accepted
-                previous[PEG_TRACK] = robust_mean_pose(accepted)
+                previous[PEG_TRACK] = _track_update(previous, PEG_ACCEPTED, estimate.X_CO,
+                                                    peg_run if peg_candidates == () else (), config.peg_track_window)
             if estimate.obj_id == slab_id:
-                window = max(1, int(config.target_track_window))
-                accepted = previous.get(TARGET_ACCEPTED, slab_run if candidates == () else ())
-                accepted = (accepted + (X_BT @ estimate.X_CO,))[-window:]
-                previous[TARGET_ACCEPTED] = accepted
-                previous[TARGET_IN_BASE] = (robust_mean_pose(accepted), estimates.stamp)
+                track = _track_update(previous, TARGET_ACCEPTED, X_BT @ estimate.X_CO,
+                                      slab_run if candidates == () else (), config.target_track_window)
+                previous[TARGET_IN_BASE] = (track, estimates.stamp)
         if (estimate.obj_id == peg_id and not estimate.valid and track_on and config.peg_track_stand_in
                 and PEG_TRACK in previous):
             estimate = track_stand_in(estimate, previous[PEG_TRACK])

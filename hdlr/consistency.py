@@ -37,6 +37,11 @@ class ConsistencyConfig:
     # The peg rides on the wrist: its estimate must lie this close to the nominal mount (m, deg).
     peg_mount_tolerance: float = 0.03
     peg_mount_tolerance_deg: float = 8.0
+    # ... and its distance from the camera this close to the nominal's (m): the camera's mounting
+    # error widens it by its translation only (a rotation about the camera keeps the distance),
+    # the whole offset also by its rotation. A peg seen nearly along its axis slides along it on
+    # its contour (a campaign case: every estimate 51-62 mm too far, inside the whole offset's 61 mm).
+    peg_mount_range_tolerance: float = 0.03
     # Distance between the two objects (m).
     object_distance_range: list[float] = dataclasses.field(default_factory=lambda: [0.0, 2.5])
     # The slab stands still in the world: its position in the crane base (the estimate put on the
@@ -110,6 +115,10 @@ def check_peg(X_CO1: RigidTransform, X_CO1_nominal: RigidTransform,
     offset = float(np.linalg.norm(X_CO1.translation() - X_CO1_nominal.translation()))
     if offset > config.peg_mount_tolerance:
         return f"{1e3 * offset:.0f} mm from its known mount > {1e3 * config.peg_mount_tolerance:.0f} mm"
+    d_range = float(np.linalg.norm(X_CO1.translation()) - np.linalg.norm(X_CO1_nominal.translation()))
+    if abs(d_range) > config.peg_mount_range_tolerance:
+        return (f"{1e3 * d_range:+.0f} mm in range from its known mount, beyond "
+                f"{1e3 * config.peg_mount_range_tolerance:.0f} mm")
     angle = math.degrees(rotation_angle(X_CO1.rotation(), X_CO1_nominal.rotation()))
     if angle > config.peg_mount_tolerance_deg:
         return f"{angle:.1f} deg from its known mount > {config.peg_mount_tolerance_deg:g} deg"

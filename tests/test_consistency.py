@@ -33,6 +33,22 @@ def test_consistency_checks_name_the_failure():
     assert "non-finite" in consistency.check_slab(nan, R_look, c)
 
 
+def test_the_peg_range_from_the_camera_is_checked_tighter_than_its_whole_offset():
+    # A peg seen nearly along its axis slides along it: 50 mm further along the line of sight is
+    # inside the whole offset's 61 mm but not inside the range's 45 mm (both widened by a 15 mm,
+    # 2 deg camera mount as the pipeline does); 50 mm sideways (what a turned camera does to the
+    # peg) passes.
+    c = ConsistencyConfig(peg_mount_tolerance=0.061, peg_mount_range_tolerance=0.045)
+    nominal = RigidTransform([0.0, 0.053, 0.471])
+    ray = nominal.translation() / np.linalg.norm(nominal.translation())
+    assert consistency.check_peg(RigidTransform(nominal.translation() + 0.050 * ray), nominal, c).startswith(
+        "+50 mm in range from its known mount, beyond 45 mm")
+    assert consistency.check_peg(RigidTransform(nominal.translation() - 0.050 * ray), nominal, c).startswith("-50 mm")
+    assert consistency.check_peg(RigidTransform(nominal.translation() + 0.030 * ray), nominal, c) == ""
+    sideways = np.cross(ray, [1.0, 0.0, 0.0])
+    assert consistency.check_peg(RigidTransform(nominal.translation() + 0.050 * sideways), nominal, c) == ""
+
+
 X_BT = RigidTransform(_R([-90, 0, -90]), [4.5, 0, 1.5])  # the camera looks along base +x
 X_CO1_NOMINAL = RigidTransform([0.0, 0.15, 0.45])
 SLAB = RigidTransform([0.0, 0.1, 1.0])
@@ -155,7 +171,8 @@ def test_the_peg_is_confirmed_then_held_to_its_track_in_the_camera():
     pose, inside the mount check) is then rejected and the track stands in for it, one a few mm and
     tenths of a degree off, or spun about its axis, is accepted."""
     # the mount check as the loop widens it for the camera's mounting tolerance (peg_check_for_mount)
-    config = ConsistencyConfig(max_target_shift=0.0, peg_mount_tolerance=0.06, peg_mount_tolerance_deg=10.0,
+    config = ConsistencyConfig(max_target_shift=0.0, peg_mount_tolerance=0.06, peg_mount_range_tolerance=0.045,
+                               peg_mount_tolerance_deg=10.0,
                                peg_track_stand_in=False)
     true = RigidTransform(RollPitchYaw(np.radians([1.0, -0.5, 0.0])), [0.01, 0.15, 0.45])
     checked, previous, rejected = _check(_set(0.3, true, SLAB), config=config)
@@ -193,7 +210,8 @@ def test_the_peg_track_is_a_robust_mean_and_stands_in_for_refused_or_missing_peg
     view, and a view ~20 mm off the truth then refused every estimate ("vision lost"). The track is
     the median of the accepted looks (one outlier inside the tolerance does not move it), and with a
     track a refused, missing or non-finite peg estimate is replaced by it, saying so in its note."""
-    config = ConsistencyConfig(max_target_shift=0.0, peg_mount_tolerance=0.06, peg_mount_tolerance_deg=10.0,
+    config = ConsistencyConfig(max_target_shift=0.0, peg_mount_tolerance=0.06, peg_mount_range_tolerance=0.045,
+                               peg_mount_tolerance_deg=10.0,
                                peg_track_window=4)
     true = RigidTransform(RollPitchYaw(np.radians([1.0, -0.5, 0.0])), [0.01, 0.15, 0.45])
     previous, stamp = {}, 0.0

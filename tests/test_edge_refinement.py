@@ -201,3 +201,32 @@ def test_prior_pose_rescues_a_failed_pnp_and_is_never_taken_unconfirmed():
     assert not nothing.ok or not nothing.from_prior
     if not nothing.ok:
         assert nothing.reason
+
+
+def test_a_start_as_far_off_as_the_camera_mount_allows_is_searched_wider_and_starts_are_scored_alike():
+    """The peg's nominal-mount prior is off by the camera's mounting error (here 20 mm sideways,
+    ~28 px): the default 16 px search does not bring it back, the prior's 48 px search does; a
+    GatedPrior keeps the default search. `edge_support` scores poses alike, without a mask."""
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    from hdlr.perception.edge_refinement import EdgeRefinementConfig, edge_support
+    from hdlr.perception.priors import GatedPrior, prior_search
+
+    R, _ = cv2.Rodrigues(POSES[1][0])
+    t = POSES[1][1]
+    image, _ = _render(1, R, t)
+    edges = object_edges(1)
+    t0 = t + [0.0, 20.0, 0.0]
+    default = EdgeRefinementConfig()
+    prior = RigidTransform(RotationMatrix(R), t0 / 1000.0)
+    wide = prior_search(default, prior, 48.0)
+    assert wide.search_ranges() == [48.0, 24.0, 12.0, 6.0, 3.0] and default.search_ranges() == [16.0, 8.0, 4.0, 3.0]
+    assert prior_search(default, GatedPrior(prior, 15.0, 2.5), 48.0) is default
+    narrow = refine_pose_with_edges(R, t0, image, K, edges, default)
+    widened = refine_pose_with_edges(R, t0, image, K, edges, wide)
+    assert np.linalg.norm(widened.t_CM_mm - t) < 1.0, widened.t_CM_mm - t
+    assert np.linalg.norm(narrow.t_CM_mm - t) > 3.0, narrow.t_CM_mm - t
+    support, visible = edge_support(R, t, image, K, edges)
+    assert support > 0.9 and visible >= 20
+    assert edge_support(narrow.R_CM, narrow.t_CM_mm, image, K, edges)[0] < support
+    assert edge_support(R, [0.0, 0.0, -1.0], image, K, edges) == (0.0, 0)

@@ -140,11 +140,13 @@ def peg_track_gate(consistency):
 def peg_check_for_mount(scenario: Scenario, X_CO1_nominal: RigidTransform):
     """The consistency settings with the peg-mount check widened by the camera mount's tolerance
     (`sensing.camera_mount`, a spec, not the seeded error): seen from a camera mounted up to a° and
-    d m off, the peg at distance r sits up to d + r·a further from its nominal pose, a° turned."""
+    d m off, the peg at distance r sits up to d + r·a further from its nominal pose, a° turned, and
+    its distance from the camera differs by up to d."""
     mount = scenario.sensing.camera_mount
     r = float(np.linalg.norm(X_CO1_nominal.translation()))
     config = copy.deepcopy(scenario.consistency)
     config.peg_mount_tolerance += mount.max_translation_m + r * np.radians(mount.max_angle_deg)
+    config.peg_mount_range_tolerance += mount.max_translation_m
     config.peg_mount_tolerance_deg += mount.max_angle_deg
     return config
 

@@ -286,6 +286,25 @@ def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: 
     return EdgeRefinementResult(R, t, True, matches, support0, support1)
 
 
+def edge_support(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: EdgeRefinementConfig | None = None,
+                 occluders=()) -> tuple[float, int]:
+    """(support, visible samples) of a pose on the image's edges with no mask of its own: the one
+    score that compares poses refined from different starts (a start refined inside the network's
+    mask sees fewer samples than one refined without it). (0, 0) where nothing can be measured."""
+    config = config or EdgeRefinementConfig()
+    R, t = np.asarray(R_CM, dtype=np.float64), np.asarray(t_CM_mm, dtype=np.float64).reshape(3)
+    image = np.asarray(image)
+    if image.ndim not in (2, 3) or not (np.all(np.isfinite(R)) and np.all(np.isfinite(t)) and t[2] > 0):
+        return 0.0, 0
+    problem = _Problem(image, np.asarray(K, dtype=np.float64), edges, config, None, occluders)
+    _, uv, _ = problem.visible(R, t)
+    window = problem.window(uv, config.min_search_px + 4.0) if len(uv) else None
+    if window is None:
+        return 0.0, 0
+    problem.grad = _Gradient(image, window, config.color)
+    return problem.support(R, t)
+
+
 def _robust_step(R, t, P_M, n, target, K, centre_M, axis_M, config):
     X = P_M @ R.T + t
     Z = X[:, 2]

@@ -17,84 +17,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hdlr.perception.depth_refinement import DepthRefinementConfig, icp_target, refine_pose_with_depth
+from hdlr.perception.depth_refinement import icp_target, refine_pose_with_depth
 from hdlr.perception.edge_models import object_edges
-from hdlr.perception.edge_refinement import EdgeRefinementConfig, MaskSampler, refine_pose_with_edges
+from hdlr.perception.edge_refinement import MaskSampler, edge_support, refine_pose_with_edges
+from hdlr.perception.estimator_config import EstimatorConfig
 from hdlr.perception.look_geometry import depth_primitives, full_resolution_mask, image_problem, orthonormal
 from hdlr.perception.pattern_aliases import grid_pitches_mm, resolve_aliases
-from hdlr.perception.pose_solver import PnpConfig, SquareCrop, correspondences_from_codes, solve_pnp
+from hdlr.perception.pose_solver import SquareCrop, correspondences_from_codes, solve_pnp
 from hdlr.perception.primitive_fits import model_pixels
-from hdlr.perception.priors import within_gate
+from hdlr.perception.priors import prior_search, within_gate
 from hdlr.perception.weights import WEIGHTS_DIR, build_network, load_weights
 
 OBJECT_NAMES = {1: "peg", 2: "slab"}
 SOURCE_NETWORK = "zebrapose-cpu"
-
-
-@dataclass
-class EstimatorConfig:
-    """Settings of one look."""
-
-    # Pose-network crops are cut from the image resized to this focal length (px).
-    working_focal_px: float = 384.0
-    # Crop side = this times the larger side of the detected box.
-    crop_scale: float = 1.3
-    # Detections scoring less are "no detection": below the lowest correct detection on a validation
-    # render. For the fine-tuned detector on data/val720b (150 images, seed 2001, 35 % approach views)
-    # the lowest correct peg detection scored 0.078, the lowest slab one 0.066 (wrong ones: 0.09 and
-    # 0.45 for the peg); the first detector's were 0.19 / 0.70 on data/val720 and it used 0.1. Wrong
-    # boxes that pass are left to PnP's inlier ratio and the consistency checks.
-    detection_threshold: float = 0.05
-    # The detector forwards its best box per object (as the paper does); when the pose from it is not
-    # confirmed by the image (edge support below `min_verification`, or no pose), up to this many
-    # further peaks of the object's heatmap are tried and the best-scoring verified pose is kept (a
-    # grey, metal-looking box in the scene can outscore a partly hidden slab). 1 turns this off. 6:
-    # in a realistic test-campaign view (seed 600, case 11: the slab between two pillars, the peg
-    # over its middle) the slab's box was the 4th and 7th peak (scores 0.05, 0.04); on 200 realistic
-    # development images 3 and 6 gave the same estimates (the extra peaks are tried only then).
-    detection_candidates: int = 6
-    min_verification: float = 0.6
-    # With a prior pose, refined poses farther from it than this are dropped (mm; degrees between the
-    # z axes, the peg's symmetry axis): the prior's own uncertainty (the pipeline's peg mount check
-    # rejects such estimates anyway, so the gate only decides between the starts).
-    prior_gate_mm: float = 30.0
-    prior_gate_deg: float = 8.0
-    # The same gate for the slab's prior, its last pose carried by the kinematics: the boom's bending
-    # changes between the poses, so the prediction is wider (mm, deg).
-    target_prior_gate_mm: float = 80.0
-    target_prior_gate_deg: float = 10.0
-    # Refine the PnP pose on the image's edges (RGB only, model contours; edge_refinement.py). Runs
-    # before depth refinement, which then starts from the edge-refined pose. On by default: on
-    # data/test720 it takes the RGB-only medians under the issue's floors and does not hurt the depth
-    # mode (docs/perception.md); it costs about 10-15 ms per object.
-    rgb_refine: bool = True
-    # The slab's hole grid makes poses one pitch sideways look alike where the peg hides the plate's
-    # middle; the edge refinement also starts from the pose shifted by each pitch and keeps the
-    # better confirmed one (hdlr/perception/pattern_aliases.py). Off: the pose as refined.
-    resolve_aliases: bool = False
-    # With the edge refinement on, a pose of these objects ("peg", "slab") that it could not refine
-    # (too few contour samples matched: the pose is far from what the image shows) is no estimate
-    # ("not verified: ..."); others keep such a pose with the PnP inlier ratio as its verification.
-    # On 30 first looks of development cases under realistic sensing (campaign seed 3), 3 of 4
-    # unrefined slab poses were 9-30 deg off. The loop lists only the slab: the peg's estimates
-    # must also lie near its nominal mount (the consistency checks), and a peg at the image border
-    # often cannot be refined (measured: a development case lost the peg for 6 s).
-    require_verified: list[str] = field(default_factory=list)
-    # An object with a prior pose that the detector misses (or scores under the threshold) is
-    # estimated from the prior alone when the edge refinement confirms it: edge support at least
-    # `min_verification`, inside the prior's gate. Its score is the support times this (the weakest
-    # detection accepted: a prior-only pose never outranks a detected one). Off: no detection, no
-    # pose. In the loop the peg's prior is its last filtered pose (it rides with the camera).
-    prior_only: bool = False
-    prior_only_score: float = 0.05
-    edges: EdgeRefinementConfig = field(default_factory=EdgeRefinementConfig)
-    # Refine the RGB pose with the depth image (when one is given).
-    depth_refine: bool = False
-    depth: DepthRefinementConfig = field(default_factory=DepthRefinementConfig)
-    pnp: PnpConfig = field(default_factory=PnpConfig)
-    # Torch threads used by the networks (1: on the shared 2-core machine a second thread only
-    # waited, benchmarks/results/bench_perception.json).
-    threads: int = 1
 
 
 @dataclass
@@ -274,16 +209,32 @@ class PoseEstimatorPipeline:
         """The pose refined on the edges from the prior alone, if the image confirms it; else `missed`."""
         from pydrake.math import RigidTransform, RotationMatrix
 
-        edge = refine_pose_with_edges(prior.rotation().matrix(), 1000.0 * prior.translation(), rgb, K,
-                                      self._edges(obj_id), self.config.edges, None, others)
-        if not (edge.usable and edge.support >= self.config.min_verification
-                and self._within_gate(edge, prior, obj_id)):
+        refined = [refine_pose_with_edges(prior.rotation().matrix(), 1000.0 * prior.translation(), rgb, K,
+                                          self._edges(obj_id), edges, None, others)
+                   for edges in self._prior_edges(obj_id, prior)]
+        refined = [e for e in refined if e.usable and e.support >= self.config.min_verification
+                   and self._within_gate(e, prior, obj_id)]
+        if not refined:
             return missed
+        edge = max(refined, key=lambda e: self._common_support(obj_id, e, rgb, K)) if len(refined) > 1 else refined[0]
         X_CO = RigidTransform(RotationMatrix(orthonormal(edge.R_CM)), np.asarray(edge.t_CM_mm) / 1000.0)
         return PoseEstimate(obj_id, X_CO, float(self.config.prior_only_score * edge.support),
                             source=SOURCE_NETWORK + "+prior-only+edges", detection_box=missed.detection_box,
                             detection_score=missed.detection_score, edge_refined=True,
                             edge_support=edge.support, from_prior=True)
+
+    def _prior_edges(self, obj_id, prior) -> list:
+        """The edge settings the prior start is refined with: the usual ones, and for a peg prior
+        as far off as the camera's mount allows also a wider search (each a start of its own: the
+        wide search can jump onto other objects' edges where the usual one was right)."""
+        wide = prior_search(self.config.edges, prior, self.config.prior_search_px)
+        if OBJECT_NAMES.get(obj_id) == "slab" or wide is self.config.edges:  # the slab's: hole grid aliases
+            return [self.config.edges]
+        return [self.config.edges, wide]
+
+    def _common_support(self, obj_id, edge, rgb, K) -> float:
+        """Edge-confirmed contour samples of a refined pose, scored alike whatever its start."""
+        return float(np.prod(edge_support(edge.R_CM, edge.t_CM_mm, rgb, K, self._edges(obj_id), self.config.edges)))
 
     def _within_gate(self, edge, prior, obj_id) -> bool:
         """The refined pose lies within the prior's gate (translation, angle between z axes): a
@@ -345,20 +296,23 @@ class PoseEstimatorPipeline:
         source, refined, edge_refined, support, from_prior = SOURCE_NETWORK, False, False, 0.0, False
         R, t = pnp.R_CM, pnp.t_CM_mm
         if refine_edges:
-            starts = [] if pnp.R_CM is None else [(False, pnp.R_CM, pnp.t_CM_mm)]
+            starts = [] if pnp.R_CM is None else [(False, pnp.R_CM, pnp.t_CM_mm, self.config.edges)]
             if use_prior:
-                starts.append((True, prior.rotation().matrix(), 1000.0 * prior.translation()))
+                R_p, t_p = prior.rotation().matrix(), 1000.0 * prior.translation()
+                starts += [(True, R_p, t_p, edges) for edges in self._prior_edges(obj_id, prior)]
             mask = MaskSampler.from_crop(mask_prob, crop, s)
             best, best_support = None, -1.0
-            for is_prior, R0, t0 in starts:
+            for is_prior, R0, t0, edges in starts:
                 # The prior start trusts no network mask: when the prior is needed, the networks are what
                 # failed, and the peg (the object with a prior) is nearest the camera: no mask hides it.
-                edge = refine_pose_with_edges(R0, t0, rgb, K, self._edges(obj_id), self.config.edges,
+                edge = refine_pose_with_edges(R0, t0, rgb, K, self._edges(obj_id), edges,
                                               None if is_prior else mask, [] if is_prior else others)
                 # Contour samples confirmed on image edges: a far-off pose with a tiny, partly
-                # matching contour must not beat the object's whole outline.
+                # matching contour must not beat the object's whole outline. Several starts are scored
+                # alike, without a mask (the network's start was refined inside its mask: fewer samples).
                 # A start the refinement could not improve is kept as it is (edge.usable).
-                confirmed = edge.support * edge.matches
+                confirmed = (self._common_support(obj_id, edge, rgb, K) if len(starts) > 1 and edge.usable
+                             else edge.support * edge.matches)
                 if edge.usable and prior is not None and not self._within_gate(edge, prior, obj_id):
                     continue
                 if edge.usable and confirmed > best_support:

@@ -10,6 +10,7 @@ with a `GatedPrior`, and refined poses outside its tighter gate are dropped.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from hdlr.kinematics import axis_offset
 
@@ -36,3 +37,14 @@ def within_gate(R_CM, t_CM_mm, prior, gate_mm: float, gate_deg: float) -> bool:
         gate_mm, gate_deg = prior.gate_mm, prior.gate_deg
     dt, angle = axis_offset(t_CM_mm, R_CM, 1000.0 * prior.translation(), prior.rotation().matrix())
     return dt <= gate_mm and angle <= gate_deg
+
+
+def prior_search(edges, prior, search_px: float):
+    """The edge refinement's settings for a start from `prior`: a prior with the estimator's own
+    wide gate (not a GatedPrior: the peg's nominal mount) is as far off in the image as the camera's
+    mounting allows, so its first search reaches `search_px` and halves down to the finest range as
+    usual; a GatedPrior (known as well as the network's start) keeps `edges` as they are."""
+    if isinstance(prior, GatedPrior) or not search_px > edges.search_px:
+        return edges
+    levels = 1 + math.ceil(math.log2(search_px / max(edges.min_search_px, 1e-3)))
+    return dataclasses.replace(edges, search_px=float(search_px), levels=max(edges.levels, levels))

@@ -6,7 +6,7 @@ import dataclasses
 
 from hdlr.calibration.config import CalibrationConfig
 from hdlr.calibration.path import CalibrationSequencerConfig
-from hdlr.perception.estimator import EstimatorConfig
+from hdlr.perception.estimator_config import EstimatorConfig
 from hdlr.perception.odometry import VisualOdometryConfig
 from hdlr.perception.pose_tracker import PoseTrackerConfig
 from hdlr.perception.tool_mask import ToolMaskConfig

@@ -7,6 +7,7 @@ from hdlr.models.objects import BOP_MODELS_DIR
 from hdlr.perception.bop import load_ply
 from hdlr.perception.depth_refinement import DepthRefinementConfig, model_tree, refine_pose_with_depth
 from hdlr.perception.estimator import EstimatorConfig, PoseEstimatorPipeline, depth_primitives
+from hdlr.perception.primitive_fits import model_pixels
 from hdlr.perception.surface_codes import ModelRaycaster
 
 K = np.array([[640.0, 0, 639.5], [0, 640.0, 359.5], [0, 0, 1]])
@@ -70,6 +71,29 @@ def test_non_finite_depth_is_missing_depth():
     result = refine_pose_with_depth(R, t + [0, 0, 5.0], depth, pixels, K, caster, DepthRefinementConfig(method="ray"))
     assert result.applied and np.all(np.isfinite(result.t_CM_mm))
     assert np.linalg.norm(result.t_CM_mm - clean.t_CM_mm) < 0.5
+
+
+def test_the_guard_keeps_an_rgb_peg_pose_that_depth_agrees_with_and_moves_one_off_in_range():
+    # The held peg seen nearly along its axis (12 deg off the optical axis, its tip 0.47 m away).
+    R = np.array([[1.0, 0.0, 0.0], [0.0, 0.978148, -0.207912], [0.0, 0.207912, 0.978148]])
+    t = np.array([-4.0, 60.0, 462.0])
+    depth, _, caster = _peg_depth(R, t)
+    depth[depth < 400.0] = 0.0  # the sensor's minimum range: only the tip's last few cm are measured
+    ray = t / np.linalg.norm(t)
+    pixels_at = lambda t0: model_pixels(caster, _peg_vertices(), R, t0, K, depth.shape)  # noqa: E731
+    config = DepthRefinementConfig(method="guard")
+    near = t + 4.0 * ray
+    kept = refine_pose_with_depth(R, near, depth, pixels_at(near), K, caster, config)
+    assert not kept.applied and kept.reason == "depth agrees with the RGB range"
+    np.testing.assert_array_equal(kept.t_CM_mm, near)
+    far = t + 15.0 * ray
+    moved = refine_pose_with_depth(R, far, depth, pixels_at(far), K, caster, config)
+    assert moved.applied and np.linalg.norm(moved.t_CM_mm - t) < 2.0, moved.t_CM_mm - t
+    np.testing.assert_array_equal(moved.R_CM, R)
+
+
+def _peg_vertices():
+    return load_ply(BOP_MODELS_DIR / "obj_000001.ply")[0]
 
 
 def test_tilt_takes_the_slab_normal_from_biased_depth_and_keeps_the_rgb_translation():

@@ -20,7 +20,7 @@ import numpy as np
 
 from hdlr.perception.primitive_fits import Primitive, backproject, fit_cylinder, fit_outline, fit_plane
 
-METHODS = ("ray", "fit", "icp", "tilt", "none")
+METHODS = ("ray", "fit", "icp", "tilt", "guard", "none")
 
 
 @dataclass
@@ -29,8 +29,9 @@ class DepthRefinementConfig:
 
     # "ray" (ray scaling only), "fit" (ray scaling, then the object's plane / cylinder fit),
     # "icp" (ray scaling, then point-to-plane ICP), "tilt" (a plane's normal only: the RGB pose
-    # turned about its face centre onto the measured plane, its translation kept), "none" (the RGB
-    # pose as it is) or "auto": per object from `auto_methods`.
+    # turned about its face centre onto the measured plane, its translation kept), "guard" (the RGB
+    # pose while depth agrees with its range within `guard_max_shift_mm`, else ray scaling), "none"
+    # (the RGB pose as it is) or "auto": per object from `auto_methods`.
     method: str = "auto"
     # The method "auto" uses per object id, keyed by the object id as text (YAML map keys): "1" the
     # peg, "2" the slab. Measured under realistic sensing on a development split of approach views
@@ -41,8 +42,16 @@ class DepthRefinementConfig:
     # than RGB's (0.20 -> 0.04 deg); its position inherits the sensor's range bias (|t_z| 0.65 ->
     # 2.2 mm), which "tilt" avoids, but on development campaign cases "fit"'s depth position and
     # outline also corrected gross RGB errors (a pose 128 mm too far, one 104-116 mm sideways) that
-    # "tilt" let through even with its fallbacks (docs/perception.md).
-    auto_methods: dict[str, str] = field(default_factory=lambda: {"1": "none", "2": "fit"})
+    # "tilt" let through even with its fallbacks (docs/perception.md). Since session 11 the peg is
+    # guarded ("guard"): seen nearly along its axis, RGB cannot tell its range from the tip's arc in
+    # some views (13-21 mm off, silent depth failures in test campaigns), which its tip's few valid
+    # depth pixels can.
+    auto_methods: dict[str, str] = field(default_factory=lambda: {"1": "guard", "2": "fit"})
+    # "guard": ray scaling from the RGB pose moving it further than this (mm) along its ray replaces
+    # it. On captured development looks (docs/perception.md, "The held peg's range") ray scaling from
+    # the true pose moved it by up to 11 mm (the tip's pixels: few, grazing, mixed with the
+    # background), and from RGB poses 12-16 mm off brought them to 3-5 mm.
+    guard_max_shift_mm: float = 8.0
     # "tilt" keeps the RGB translation only while depth agrees with it: a ray-scaling shift beyond
     # this (mm) means the RGB pose is wrong in range (a development campaign case under realistic
     # sensing: a slab pose 128 mm too far, whose edges matched at the wrong scale, drove a position
@@ -149,12 +158,16 @@ def refine_pose_with_depth(R_CM, t_CM_mm, depth_mm, uv, K, raycaster, config: De
         diff = z_obs - z_model
         good = hit & (np.abs(diff - np.median(diff[hit])) < config.max_depth_difference_mm) if hit.any() else hit
         used = int(good.sum())
-        if used < config.min_points:
-            return DepthRefinementResult(R, t, used, total_shift, False, f"too few pixels see the model ({used})")
+        if used < config.min_points:  # the RGB pose, not one a previous iteration shifted
+            return DepthRefinementResult(R_rgb, t_rgb, used, 0.0, False, f"too few pixels see the model ({used})")
         dz = float(np.median(diff[good]))
         # Move along the ray through the object origin: scaling t keeps its projection.
         t = t * (t[2] + dz) / t[2]
         total_shift += dz
+    if method == "guard":
+        if abs(total_shift) <= config.guard_max_shift_mm:
+            return DepthRefinementResult(R_rgb, t_rgb, used, total_shift, False, "depth agrees with the RGB range")
+        return DepthRefinementResult(R, t, used, total_shift, True)
     if method == "icp":
         axis = primitive.axis_M if primitive is not None and primitive.kind == "cylinder" else None
         R, t = _icp_point_to_plane(R, t, px, z_obs, K, model_points, model_normals, config, model_tree, axis)

@@ -332,11 +332,11 @@ class PoseEstimatorPipeline:
                                 reason="not verified: the edge refinement could not confirm the pose", **base)
         method = self.config.depth.method_for(obj_id)
         if depth_mm is not None and method != "none":
-            if from_prior:
+            if from_prior or method == "guard":
                 # The pose came from the prior start because the network's mask was not the object
                 # (measured in the loop: a slab mask on clutter 1.4 m away left the depth refinement
                 # "too few pixels see the model" for a whole look): take the pixels the model covers
-                # at the pose instead.
+                # at the pose instead. The guard checks the pose's own range: its pixels too.
                 uv = model_pixels(self._raycaster(obj_id), self.model(obj_id)[0], R, t, K, depth_mm.shape)
             points, normals, tree = self._icp_target(obj_id) if method == "icp" else (None, None, None)
             result = refine_pose_with_depth(R, t, depth_mm, uv, K, self._raycaster(obj_id),

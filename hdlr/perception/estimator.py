@@ -331,7 +331,10 @@ class PoseEstimatorPipeline:
             return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,
                                 reason="not verified: the edge refinement could not confirm the pose", **base)
         method = self.config.depth.method_for(obj_id)
-        if depth_mm is not None and method != "none":
+        # The guard trusts RGB in all but the range: a pose the edges did not confirm may sit beside
+        # the object, its pixels on the background (a test case: a raw PnP peg pose 10 mm off
+        # sideways, moved 34 mm too far by its background's depth, then tracked: silent failure).
+        if depth_mm is not None and method != "none" and (edge_refined or method != "guard"):
             if from_prior or method == "guard":
                 # The pose came from the prior start because the network's mask was not the object
                 # (measured in the loop: a slab mask on clutter 1.4 m away left the depth refinement

@@ -230,3 +230,37 @@ def test_a_start_as_far_off_as_the_camera_mount_allows_is_searched_wider_and_sta
     assert support > 0.9 and visible >= 20
     assert edge_support(narrow.R_CM, narrow.t_CM_mm, image, K, edges)[0] < support
     assert edge_support(R, [0.0, 0.0, -1.0], image, K, edges) == (0.0, 0)
+
+
+def test_the_depth_guard_moves_only_a_peg_pose_the_edges_confirmed():
+    """The peg's depth `guard` corrects an edge-confirmed RGB pose whose range depth contradicts;
+    a pose the edges could not confirm (here: no edges at all) may sit beside the peg, so depth
+    does not move it (a test case's raw PnP pose had been moved 34 mm onto the background)."""
+    from types import SimpleNamespace
+
+    from hdlr.perception.estimator import EstimatorConfig, PoseEstimatorPipeline
+
+    obj_id = 1
+    R, _ = cv2.Rodrigues(POSES[obj_id][0])
+    t = POSES[obj_id][1]
+    image, _ = _render(obj_id, R, t)
+    crop, mask_prob, code_prob, centroids, box = _pipeline_inputs(obj_id, R, t, bits=12)
+    # Depth of the peg 15 mm further along its ray than the image shows it (a range error of RGB).
+    far = t * (1.0 + 15.0 / np.linalg.norm(t))
+    caster = _caster(obj_id)[0]
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    pixels = np.stack([u.ravel(), v.ravel()], axis=1).astype(float)
+    hit, p = caster.cast(pixels, K, R, far)
+    depth = np.zeros((H, W), np.float32)
+    depth[pixels[hit, 1].astype(int), pixels[hit, 0].astype(int)] = (p[hit] @ R.T + far)[:, 2]
+    det = SimpleNamespace(box_xywh=box, score=0.9)
+    pipeline = PoseEstimatorPipeline(None, {}, {obj_id: centroids + [0.0, 0.0, 4.0]},
+                                     EstimatorConfig(depth_refine=True))
+    assert pipeline.config.depth.method_for(obj_id) == "guard"
+    seen = pipeline._estimate_object(obj_id, det, crop, mask_prob, code_prob, K, 1.0, K, depth, image, [])
+    assert seen.edge_refined and seen.depth_refined and seen.source.endswith("+edges+depth")
+    assert np.linalg.norm(seen.X_CO.translation() * 1000.0 - far) < 2.0
+    blank = np.full_like(image, 50)
+    unconfirmed = pipeline._estimate_object(obj_id, det, crop, mask_prob, code_prob, K, 1.0, K, depth, blank, [])
+    assert unconfirmed.ok and not unconfirmed.edge_refined and not unconfirmed.depth_refined
+    assert unconfirmed.source == "zebrapose-cpu"

@@ -227,10 +227,10 @@ class PoseEstimatorPipeline:
         """The edge settings the prior start is refined with: the usual ones, and for a peg prior
         as far off as the camera's mount allows also a wider search (each a start of its own: the
         wide search can jump onto other objects' edges where the usual one was right)."""
-        wide = prior_search(self.config.edges, prior, self.config.prior_search_px)
-        if OBJECT_NAMES.get(obj_id) == "slab" or wide is self.config.edges:  # the slab's: hole grid aliases
+        if OBJECT_NAMES.get(obj_id) == "slab":  # its prior is a prediction: the hole grid aliases
             return [self.config.edges]
-        return [self.config.edges, wide]
+        wide = prior_search(self.config.edges, prior, self.config.prior_search_px)
+        return [self.config.edges] if wide is self.config.edges else [self.config.edges, wide]
 
     def _common_support(self, obj_id, edge, rgb, K) -> float:
         """Edge-confirmed contour samples of a refined pose, scored alike whatever its start."""
@@ -310,12 +310,13 @@ class PoseEstimatorPipeline:
                 # Contour samples confirmed on image edges: a far-off pose with a tiny, partly
                 # matching contour must not beat the object's whole outline. Several starts are scored
                 # alike, without a mask (the network's start was refined inside its mask: fewer samples).
-                # A start the refinement could not improve is kept as it is (edge.usable).
-                confirmed = (self._common_support(obj_id, edge, rgb, K) if len(starts) > 1 and edge.usable
-                             else edge.support * edge.matches)
-                if edge.usable and prior is not None and not self._within_gate(edge, prior, obj_id):
+                # A start the refinement could not improve is kept as it is (edge.usable). Poses outside
+                # the prior's gate are not scored.
+                if not edge.usable or (prior is not None and not self._within_gate(edge, prior, obj_id)):
                     continue
-                if edge.usable and confirmed > best_support:
+                confirmed = (self._common_support(obj_id, edge, rgb, K) if len(starts) > 1
+                             else edge.support * edge.matches)
+                if confirmed > best_support:
                     best, best_support = (is_prior, edge), confirmed
             if best is None and pnp.R_CM is None:
                 return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,

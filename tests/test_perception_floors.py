@@ -4,6 +4,7 @@ Looser versions of the issue's floors, so a regression in data, training or deco
 the full floors are measured by `hdlr evaluate` (see docs/perception.md).
 """
 
+import copy
 import shutil
 
 import numpy as np
@@ -159,15 +160,24 @@ def test_a_missed_object_with_a_prior_is_estimated_from_the_prior_only_when_the_
     config = load_scenario().perception.network
     config.depth_refine, config.threads = False, 1
     assert config.prior_only
-    loop = PoseEstimatorPipeline.load_default(config=config)
+    assert config.prior_box == ["peg"]
     off = X_true @ RigidTransform(RollPitchYaw(np.radians([1.0, -1.0, 0.0])), [0.004, -0.003, 0.005])
+    far = X_true @ RigidTransform([0.15, 0.1, 0.0])
+    # The prior's box stands in for the missed detection: the networks find the peg in it.
+    boxed = PoseEstimatorPipeline.load_default(config=copy.deepcopy(config))
+    peg = boxed.estimate(sample.rgb, None, sample.K, {1: off})[1]
+    assert peg.ok and "prior-only" not in peg.source and peg.detection_score == config.prior_only_score, peg
+    assert np.linalg.norm(peg.X_CO.translation() - X_true.translation()) < 0.006
+    assert boxed.estimate(sample.rgb, None, sample.K, {1: far})[1].X_CO is None
+    # Without it, the prior alone, when the edges confirm it.
+    config.prior_box = []
+    loop = PoseEstimatorPipeline.load_default(config=config)
     peg = loop.estimate(sample.rgb, None, sample.K, {1: off})[1]
     assert peg.ok and "prior-only" in peg.source and peg.from_prior, peg
     assert peg.edge_support >= config.min_verification
     assert np.linalg.norm(peg.X_CO.translation() - X_true.translation()) < 0.006
     assert peg.score <= config.prior_only_score
     # a prior far from the image's peg is not confirmed: no pose
-    far = X_true @ RigidTransform([0.15, 0.1, 0.0])
     assert loop.estimate(sample.rgb, None, sample.K, {1: far})[1].X_CO is None
     config.prior_only = False
     assert loop.estimate(sample.rgb, None, sample.K, {1: off})[1].X_CO is None

@@ -64,13 +64,7 @@ def make_estimator(scenario: Scenario, vision: VisionStation):
         raise ValueError(f"perception.estimator must be auto, network or oracle, got {choice!r}")
     if choice in ("auto", "network"):
         if NetworkEstimator.available():
-            priors, config = {}, copy.deepcopy(perception.network)
-            if perception.peg_prior:
-                priors[PEG_OBJ_ID] = vision.X_FC.inverse() @ nominal_peg_mount(scenario.scene.objects)
-                # The nominal prior is as far off as the camera mount allows (peg_check_for_mount).
-                widened, plain = peg_check_for_mount(scenario, priors[PEG_OBJ_ID]), scenario.consistency
-                config.prior_gate_mm += 1000.0 * (widened.peg_mount_tolerance - plain.peg_mount_tolerance)
-                config.prior_gate_deg += widened.peg_mount_tolerance_deg - plain.peg_mount_tolerance_deg
+            config, priors = network_config(scenario, vision.X_FC.inverse() @ nominal_peg_mount(scenario.scene.objects))
             try:
                 return NetworkEstimator.load_default(K, config, priors)
             except Exception as error:  # missing/corrupt weights (WeightsError), no torch, …
@@ -135,6 +129,19 @@ def peg_track_gate(consistency):
     if not consistency.peg_track_tolerance > 0:
         return None
     return 1000.0 * consistency.peg_track_tolerance, consistency.peg_track_tolerance_deg
+
+
+def network_config(scenario: Scenario, X_CO1_nominal: RigidTransform):
+    """(EstimatorConfig, fixed priors {obj_id: X_CO}) of the network estimator: with
+    `perception.peg_prior`, the peg's nominal mount as its prior, the prior's gate as far off as the
+    camera mount allows (peg_check_for_mount)."""
+    config, priors = copy.deepcopy(scenario.perception.network), {}
+    if scenario.perception.peg_prior:
+        priors[PEG_OBJ_ID] = X_CO1_nominal
+        widened, plain = peg_check_for_mount(scenario, X_CO1_nominal), scenario.consistency
+        config.prior_gate_mm += 1000.0 * (widened.peg_mount_tolerance - plain.peg_mount_tolerance)
+        config.prior_gate_deg += widened.peg_mount_tolerance_deg - plain.peg_mount_tolerance_deg
+    return config, priors
 
 
 def peg_check_for_mount(scenario: Scenario, X_CO1_nominal: RigidTransform):

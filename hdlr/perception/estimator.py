@@ -11,12 +11,14 @@ focal length, 384 px = the 640x480 stream), so every network sees objects at the
 """
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from hdlr.perception import look_geometry
 from hdlr.perception.depth_refinement import icp_target, refine_pose_with_depth
 from hdlr.perception.edge_models import object_edges
 from hdlr.perception.edge_refinement import MaskSampler, edge_support, refine_pose_with_edges
@@ -25,7 +27,7 @@ from hdlr.perception.look_geometry import depth_primitives, full_resolution_mask
 from hdlr.perception.pattern_aliases import grid_pitches_mm, resolve_aliases
 from hdlr.perception.pose_solver import SquareCrop, correspondences_from_codes, solve_pnp
 from hdlr.perception.primitive_fits import model_pixels
-from hdlr.perception.priors import prior_search, within_gate
+from hdlr.perception.priors import prior_box, prior_search, within_gate
 from hdlr.perception.weights import WEIGHTS_DIR, build_network, load_weights
 
 OBJECT_NAMES = {1: "peg", 2: "slab"}
@@ -135,7 +137,9 @@ class PoseEstimatorPipeline:
         `priors` {obj_id: X_CO (RigidTransform, m)}: a known approximate pose of an object (the peg's
         nominal mount on the wrist). It is a second starting pose for the edge refinement besides PnP's;
         the start whose refined contour is better supported by the image's edges wins (`from_prior`).
-        A prior never replaces a detection, and an unconfirmed prior gives no estimate.
+        For the objects in `config.prior_box` the model's box at the prior is also a detection (where
+        the detector misses the object, or its detections' poses are not confirmed). An unconfirmed
+        prior gives no estimate.
         """
         import torch
 
@@ -170,40 +174,74 @@ class PoseEstimatorPipeline:
             # float32 and no nan_to_num over the whole frame (~8 ms): depth refinement reads only the
             # masked pixels and a window around them, and treats non-finite or non-positive depth as missing.
             depth_mm = np.multiply(depth_m, 1000.0, dtype=np.float32)
-        results, maps = {}, {}
+        results, maps, missed, thr = {}, {}, {}, self.config.detection_threshold
+        # Computed only where needed (it runs the pose network): {obj_id: Detection or None}.
+        prior_box = functools.cache(lambda i: self._prior_detection(i, (priors or {}).get(i), K, working, s, rgb.shape))
         for obj_id in ids:
             det = detections.get(obj_id)
-            if det is None or det.score < self.config.detection_threshold:
+            if det is None or det.score < thr:
                 score = 0.0 if det is None else det.score
-                results[obj_id] = PoseEstimate(obj_id, None, 0.0, reason=f"no detection (best score {score:.2f})",
-                                               detection_score=score,
-                                               detection_box=None if det is None else det.box_xywh)
-                continue
-            x, y, bw, bh = det.box_xywh
-            box_w = (s * (x + 0.5) - 0.5, s * (y + 0.5) - 0.5, bw * s, bh * s)
-            maps[obj_id] = self._network_maps(obj_id, working, box_w)
+                missed[obj_id] = PoseEstimate(obj_id, None, 0.0, reason=f"no detection (best score {score:.2f})",
+                                              detection_score=score,
+                                              detection_box=None if det is None else det.box_xywh)
+                # The detector missed an object whose prior says where it is: the prior's box stands in.
+                det = prior_box(obj_id)
+                if det is None:
+                    results[obj_id] = missed[obj_id]
+                    continue
+                detections[obj_id] = det
+            maps[obj_id] = self._network_maps(obj_id, working, look_geometry.working_box(det.box_xywh, s))
         for obj_id, (crop, mask_prob, code_prob) in maps.items():
-            # Edge refinement skips contour samples that another object's mask covers.
-            others = ([MaskSampler.from_crop(m[1], m[0], s) for i, m in maps.items() if i != obj_id]
-                      if self.config.rgb_refine else [])
+            others = self._occluders(obj_id, maps, s)
             prior = (priors or {}).get(obj_id)
             best = self._estimate_object(obj_id, detections[obj_id], crop, mask_prob, code_prob, K_w, s, K,
                                          depth_mm, rgb, others, prior)
-            for det in candidates[obj_id][1:]:
-                if self._verified(best) or det.score < self.config.detection_threshold:
+            # Further peaks of the heatmap, then the prior's box (a grey pillar can outscore the peg).
+            # A pose from the prior's box counts only where the image's edges confirm it.
+            alternatives = [d for d in candidates.get(obj_id, [])[1:] if d.score >= thr]
+            for det in alternatives + ([None] if obj_id not in missed else []):
+                if self._verified(best):
                     break
-                x, y, bw, bh = det.box_xywh
-                alt = self._network_maps(obj_id, working, (s * (x + 0.5) - 0.5, s * (y + 0.5) - 0.5, bw * s, bh * s))
+                det, from_box = (prior_box(obj_id), True) if det is None else (det, False)
+                if det is None:
+                    break
+                alt = self._network_maps(obj_id, working, look_geometry.working_box(det.box_xywh, s))
                 estimate = self._estimate_object(obj_id, det, *alt, K_w, s, K, depth_mm, rgb, others, prior)
-                if estimate.ok and (not best.ok or estimate.score > best.score):
+                if estimate.ok and (not best.ok or estimate.score > best.score) and (
+                        self._verified(estimate) or not from_box):
                     best = estimate
-            results[obj_id] = best
+            results[obj_id] = missed[obj_id] if obj_id in missed and not self._verified(best) else best
         for obj_id in ids:
             prior = (priors or {}).get(obj_id)
-            if obj_id not in maps and prior is not None and self.config.prior_only and self.config.rgb_refine:
-                others = [MaskSampler.from_crop(m[1], m[0], s) for m in maps.values()]
-                results[obj_id] = self._estimate_from_prior(obj_id, prior, rgb, K, others, results[obj_id])
+            if obj_id in missed and not results[obj_id].ok and prior is not None and self.config.prior_only \
+                    and self.config.rgb_refine:
+                results[obj_id] = self._estimate_from_prior(obj_id, prior, rgb, K, self._occluders(obj_id, maps, s),
+                                                            results[obj_id])
         return {i: results[i] for i in ids}
+
+    def _occluders(self, obj_id, maps, s) -> list:
+        """The other objects' masks, whose pixels the edge refinement skips; none for an object nothing
+        stands in front of (`config.unoccluded`: the held peg; the slab's mask can spill onto it)."""
+        if not self.config.rgb_refine or OBJECT_NAMES[obj_id] in self.config.unoccluded:
+            return []
+        return [MaskSampler.from_crop(m[1], m[0], s) for i, m in maps.items() if i != obj_id]
+
+    def _prior_detection(self, obj_id, prior, K, working, s, shape):
+        """A detection from the model's box at the prior pose (objects in `config.prior_box`), scored as
+        the weakest detection accepted (`prior_only_score`), or None. The box is then re-cut around
+        the pose network's own mask `prior_box_recrops` times: the prior is up to ~45 px off, and a
+        crop that far off gave PnP a peg 108 mm too far (after one re-cut 11 mm, after two 2.5 mm,
+        the last two confirmed by the edges; seed 706 case 4's first look)."""
+        if prior is None or OBJECT_NAMES.get(obj_id) not in self.config.prior_box:
+            return None
+        from hdlr.perception.detector import Detection
+
+        h, w = shape[:2]
+        box = prior_box(self.model(obj_id)[0], prior, K, w, h)
+        for _ in range(self.config.prior_box_recrops if box is not None else 0):
+            crop, mask_prob, _ = self._network_maps(obj_id, working, look_geometry.working_box(box, s))
+            box = look_geometry.mask_box(mask_prob, crop, s, (h, w), self.config.pnp.mask_threshold) or box
+        return None if box is None else Detection(obj_id, box, float(self.config.prior_only_score))
 
     def _estimate_from_prior(self, obj_id, prior, rgb, K, others, missed):
         """The pose refined on the edges from the prior alone, if the image confirms it; else `missed`."""

@@ -69,6 +69,20 @@ class EstimatorConfig:
     # pose. In the loop the peg's prior is its last filtered pose (it rides with the camera).
     prior_only: bool = False
     prior_only_score: float = 0.05
+    # Objects whose prior's box (the model projected at the prior pose, hdlr.perception.priors.
+    # prior_box) is a detection of its own, scored `prior_only_score`: it stands in where the detector
+    # misses the object and is the last alternative tried when no detection's pose is confirmed. A
+    # realistic test-campaign case (seed 706, case 4) lost the held peg for 6 s from the first look:
+    # its tip in front of the grey slab, the detector's peaks were on grey pillars (0.07, 0.06; the
+    # peg's own box 0.03, under the threshold), and the prior start alone could not find the tip
+    # 34 px along the peg's axis from the nominal mount's.
+    prior_box: list[str] = field(default_factory=lambda: ["peg"])
+    prior_box_recrops: int = 2
+    # Objects nothing stands in front of: other objects' masks are not occluders for their edge
+    # refinement. The held peg is nearest the camera, but the slab's mask spills onto the peg's tip in
+    # front of it: in seed 706 case 4's first look it dropped the tip's contour samples, the only ones
+    # that fix the peg along its axis, and the refinement from the right crop failed (without: 2.5 mm).
+    unoccluded: list[str] = field(default_factory=lambda: ["peg"])
     edges: EdgeRefinementConfig = field(default_factory=EdgeRefinementConfig)
     # Refine the RGB pose with the depth image (when one is given).
     depth_refine: bool = False

@@ -35,6 +35,27 @@ def full_resolution_mask(mask_prob, crop_w: SquareCrop, s: float, shape, thresho
     return np.stack([u + x0, v + y0], axis=1).astype(np.float64)
 
 
+def working_box(box_xywh, s: float) -> tuple:
+    """A box in original pixels -> the working image's (pixel centres: x_w = s (x + 0.5) - 0.5)."""
+    x, y, bw, bh = box_xywh
+    return (s * (x + 0.5) - 0.5, s * (y + 0.5) - 0.5, bw * s, bh * s)
+
+
+def mask_box(mask_prob, crop_w: SquareCrop, s: float, shape, threshold: float, min_cells: int = 20):
+    """The box [x, y, w, h] (original pixels, clipped to the image) of a pose network's mask on the
+    crop `crop_w` (working-image pixels, scale s), or None with fewer than `min_cells` mask cells."""
+    n = mask_prob.shape[-1]
+    i, j = np.nonzero(mask_prob > threshold)
+    if len(i) < min_cells:
+        return None
+    uv = (crop_w.to_image(np.stack([j, i], axis=1), n) + 0.5) / s - 0.5
+    half = 0.5 * crop_w.side / n / s  # half a mask cell
+    h, w = shape[:2]
+    x0, y0 = np.maximum(uv.min(axis=0) - half, 0.0)
+    x1, y1 = np.minimum(uv.max(axis=0) + half, [w, h])
+    return (float(x0), float(y0), float(x1 - x0), float(y1 - y0)) if x1 > x0 and y1 > y0 else None
+
+
 def orthonormal(R):
     u, _, vt = np.linalg.svd(np.asarray(R, dtype=np.float64))
     R = u @ vt

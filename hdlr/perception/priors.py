@@ -12,6 +12,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import cv2
+import numpy as np
+
 from hdlr.kinematics import axis_offset
 
 
@@ -48,3 +51,28 @@ def prior_search(edges, prior, search_px: float):
         return edges
     levels = 1 + math.ceil(math.log2(search_px / max(edges.min_search_px, 1e-3)))
     return dataclasses.replace(edges, search_px=float(search_px), levels=max(edges.levels, levels))
+
+
+def prior_box(vertices_mm, prior, K, width: int, height: int, min_side_px: float = 8.0):
+    """The box [x, y, w, h] (pixels) the model covers in the image at the prior pose, clipped to the
+    image (the visible box, as the pose networks were trained on), or None where it lies behind the
+    camera or (almost) outside the image. The pose networks' crop around it is a detection of its
+    own: the held peg is where its mount says it is, within the crop's margin."""
+    R, t = prior.rotation().matrix(), 1000.0 * prior.translation()
+    X = np.asarray(vertices_mm, dtype=np.float64) @ R.T + t
+    if not np.all(np.isfinite(X)) or np.any(X[:, 2] <= 1.0):
+        return None
+    K = np.asarray(K, dtype=np.float64)
+    uv = np.stack([K[0, 0] * X[:, 0] / X[:, 2] + K[0, 2], K[1, 1] * X[:, 1] / X[:, 2] + K[1, 2]], axis=1)
+    # The silhouette's convex hull cut by the image, not the vertices' box clipped: a peg reaching
+    # past the image's bottom corner is narrower inside the image than its whole box.
+    hull = cv2.convexHull(uv.astype(np.float32))
+    frame = np.array([[0, 0], [width, 0], [width, height], [0, height]], np.float32)
+    area, inside = cv2.intersectConvexConvex(hull, frame)
+    if inside is None or area <= 0:
+        return None
+    x0, y0 = inside.reshape(-1, 2).min(axis=0)
+    x1, y1 = inside.reshape(-1, 2).max(axis=0)
+    if x1 - x0 < min_side_px or y1 - y0 < min_side_px:
+        return None
+    return (float(x0), float(y0), float(x1 - x0), float(y1 - y0))

@@ -1,0 +1,111 @@
+"""Runs the networks' estimator on looks captured from closed-loop cases (benchmarks/capture_looks.py)
+and grades each estimate against the recorded truth: an A/B of estimator settings on the same images.
+
+Each capture file holds the case's scenario; the estimator is built as the loop builds it
+(hdlr.diagrams.pipeline.network_config: the case's perception settings, the peg's nominal mount as
+its prior with the widened gate), plus `--scenario-text` overrides. The loop's predicted priors
+(the held peg's filtered pose, the slab's carried one) are not replayed: every look is graded as a
+first look.
+
+    .venv/bin/python benchmarks/replay_looks.py LOOKS.npz... --out benchmarks/results/look_replays/NAME.json \
+        [--scenario-text '{perception: {network: {unoccluded: []}}}'] [--rgb-only]
+
+Writes per-look rows (object, score, source, translation error along camera x / y / z in mm,
+rotation error in degrees: for the peg the angle between the symmetry axes) and per-object
+counts and medians, and prints them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RigidTransform
+
+from hdlr.diagrams.pipeline import network_config
+from hdlr.kinematics import direction_angle
+from hdlr.perception.estimator import OBJECT_NAMES, PoseEstimatorPipeline
+from hdlr.scenario import load_scenario
+
+# An estimate farther from the truth than this counts as wrong (mm): the peg-mount and track checks
+# of the loop accept offsets of about this size.
+WRONG_MM = 15.0
+
+
+def case_scenario(capture, overrides: list[str]):
+    texts = [str(t) for t in capture["scenario_text"]] + list(overrides)
+    scenario = load_scenario(None, data=texts)
+    case = str(capture["campaign_case"])
+    if case:
+        from hdlr.experiments.campaign import make_cases
+
+        seed, number = (int(v) for v in case.split(":"))
+        scenario = make_cases(scenario, number, seed)[number - 1]
+    return scenario
+
+
+def replay(path: Path, overrides: list[str], rgb_only: bool) -> list[dict]:
+    capture = np.load(path)
+    scenario = case_scenario(capture, overrides)
+    config, priors = network_config(scenario, RigidTransform(capture["X_CO1_nominal"]))
+    if rgb_only:
+        config.depth_refine = False
+    estimator = PoseEstimatorPipeline.load_default(config=config)
+    rows = []
+    for i, t in enumerate(capture["t"]):
+        depth = capture["depth"][i] if config.depth_refine else None
+        start = time.perf_counter()
+        out = estimator.estimate(capture["color"][i], depth, capture["K"], priors)
+        seconds = time.perf_counter() - start
+        for obj_id, estimate in out.items():
+            truth = RigidTransform(capture[f"X_CO{obj_id}"][i])
+            row = dict(capture=path.name, t=float(t), phase=str(capture["phase"][i]), object=OBJECT_NAMES[obj_id],
+                       seconds=seconds, score=float(estimate.score), source=estimate.source, reason=estimate.reason)
+            if estimate.X_CO is not None:
+                dt = 1000.0 * (estimate.X_CO.translation() - truth.translation())
+                R, R_true = estimate.X_CO.rotation().matrix(), truth.rotation().matrix()
+                row.update(dt_mm=[float(v) for v in dt], norm_mm=float(np.linalg.norm(dt)),
+                           axis_deg=math.degrees(direction_angle(R[:, 2], R_true[:, 2])))
+            rows.append(row)
+    return rows
+
+
+def summary(rows: list[dict]) -> dict:
+    out = {}
+    for name in OBJECT_NAMES.values():
+        mine = [r for r in rows if r["object"] == name]
+        posed = [r for r in mine if "norm_mm" in r]
+        out[name] = dict(
+            looks=len(mine), posed=len(posed), wrong=sum(r["norm_mm"] > WRONG_MM for r in posed),
+            median_abs_mm=[float(np.median([abs(r["dt_mm"][k]) for r in posed])) if posed else math.nan
+                           for k in range(3)],
+            median_axis_deg=float(np.median([r["axis_deg"] for r in posed])) if posed else math.nan,
+            max_norm_mm=max((r["norm_mm"] for r in posed), default=math.nan))
+    return out
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("captures", type=Path, nargs="+", help="npz files from benchmarks/capture_looks.py")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--scenario-text", action="append", default=[], help="YAML overrides (repeatable)")
+    parser.add_argument("--rgb-only", action="store_true", help="no depth refinement")
+    args = parser.parse_args()
+    rows = [row for path in args.captures for row in replay(path, args.scenario_text, args.rgb_only)]
+    result = dict(captures=[str(p) for p in args.captures], scenario_text=args.scenario_text,
+                  rgb_only=args.rgb_only, summary=summary(rows), looks=rows)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    for row in rows:
+        err = f"{np.round(row['dt_mm'], 1)} mm, axis {row['axis_deg']:.2f} deg" if "dt_mm" in row else row["reason"]
+        print(f"{row['capture']} t={row['t']:5.1f} {row['object']:4s} {row['score']:.3f} {row['source']:34s} {err}")
+    print(json.dumps(result["summary"], indent=1))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RotationMatrix
-from test_edge_refinement import K, POSES, _caster, _render
+from test_edge_refinement import POSES, K, _caster, _render
 
 import hdlr.perception.detector as detector_module
 from hdlr.perception.detector import Detection, DetectorConfig

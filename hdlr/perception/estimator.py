@@ -176,7 +176,8 @@ class PoseEstimatorPipeline:
             depth_mm = np.multiply(depth_m, 1000.0, dtype=np.float32)
         results, maps, missed, thr = {}, {}, {}, self.config.detection_threshold
         # Computed only where needed (it runs the pose network): {obj_id: Detection or None}.
-        prior_box = functools.cache(lambda i: self._prior_detection(i, (priors or {}).get(i), K, working, s, rgb.shape))
+        box_detection = functools.cache(
+            lambda i: self._prior_detection(i, (priors or {}).get(i), K, working, s, rgb.shape))
         for obj_id in ids:
             det = detections.get(obj_id)
             if det is None or det.score < thr:
@@ -185,7 +186,7 @@ class PoseEstimatorPipeline:
                                               detection_score=score,
                                               detection_box=None if det is None else det.box_xywh)
                 # The detector missed an object whose prior says where it is: the prior's box stands in.
-                det = prior_box(obj_id)
+                det = box_detection(obj_id)
                 if det is None:
                     results[obj_id] = missed[obj_id]
                     continue
@@ -202,7 +203,7 @@ class PoseEstimatorPipeline:
             for det in alternatives + ([None] if obj_id not in missed else []):
                 if self._verified(best):
                     break
-                det, from_box = (prior_box(obj_id), True) if det is None else (det, False)
+                det, from_box = (box_detection(obj_id), True) if det is None else (det, False)
                 if det is None:
                     break
                 alt = self._network_maps(obj_id, working, look_geometry.working_box(det.box_xywh, s))

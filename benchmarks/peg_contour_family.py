@@ -21,16 +21,17 @@ from replay_looks import case_scenario
 
 from hdlr.perception.edge_refinement import edge_support, refine_pose_with_edges
 from hdlr.perception.estimator import PoseEstimatorPipeline
-from hdlr.perception.surface_codes import ModelRaycaster
+from hdlr.perception.primitive_fits import model_pixels
 
 PEG = 1
 
 
-def silhouette(caster, K, R, t, shape):
-    h, w = shape
-    u, v = np.meshgrid(np.arange(w), np.arange(h))
-    hit, _ = caster.cast(np.stack([u.ravel(), v.ravel()], axis=1).astype(float), K, R, t)
-    return hit.reshape(h, w).astype(np.uint8)
+def silhouette(estimator, K, R, t, shape):
+    """The peg's silhouette mask at (R, t mm): the pixels the model covers (primitive_fits.model_pixels)."""
+    uv = model_pixels(estimator._raycaster(PEG), estimator.model(PEG)[0], R, t, K, shape).astype(int)
+    mask = np.zeros(shape, np.uint8)
+    mask[uv[:, 1], uv[:, 0]] = 1
+    return mask
 
 
 def main():
@@ -53,13 +54,12 @@ def main():
                   slid_offset_mm=[float(v) for v in slid.t_CM_mm - t],
                   slid_axis_deg=float(np.degrees(np.arccos(np.clip(slid.R_CM[:, 2] @ R[:, 2], -1, 1)))),
                   edge_support=support)
-    caster = ModelRaycaster(*estimator.model(PEG))
     overlay = rgb.copy()
     for (Ra, ta), colour in (((R, t), (0, 255, 0)), ((slid.R_CM, slid.t_CM_mm), (255, 0, 0))):
-        contours, _ = cv2.findContours(silhouette(caster, K, Ra, ta, rgb.shape[:2]), cv2.RETR_EXTERNAL,
+        contours, _ = cv2.findContours(silhouette(estimator, K, Ra, ta, rgb.shape[:2]), cv2.RETR_EXTERNAL,
                                        cv2.CHAIN_APPROX_NONE)
         cv2.drawContours(overlay, contours, -1, colour, 1)
-    mask = silhouette(caster, K, R, t, rgb.shape[:2])
+    mask = silhouette(estimator, K, R, t, rgb.shape[:2])
     ys, xs = np.nonzero(mask)
     x0, y0 = max(0, xs.min() - 120), max(0, ys.min() - 150)
     crop = overlay[y0:ys.max() + 1, x0:min(rgb.shape[1], xs.max() + 120)]

@@ -7,6 +7,7 @@ import pytest
 
 from hdlr.models.objects import BOP_MODELS_DIR
 from hdlr.perception.bop import load_ply
+from hdlr.perception.edge_depth import EdgeDepthConfig
 from hdlr.perception.edge_models import object_edges
 from hdlr.perception.edge_refinement import MaskSampler, refine_pose_with_edges
 from hdlr.perception.surface_codes import ModelRaycaster
@@ -254,8 +255,9 @@ def test_the_depth_guard_moves_only_a_peg_pose_the_edges_confirmed():
     depth = np.zeros((H, W), np.float32)
     depth[pixels[hit, 1].astype(int), pixels[hit, 0].astype(int)] = (p[hit] @ R.T + far)[:, 2]
     det = SimpleNamespace(box_xywh=box, score=0.9)
+    # The guard alone (the joint edge and depth refinement before it: tests/test_edge_depth.py).
     pipeline = PoseEstimatorPipeline(None, {}, {obj_id: centroids + [0.0, 0.0, 4.0]},
-                                     EstimatorConfig(depth_refine=True))
+                                     EstimatorConfig(depth_refine=True, edge_depth=EdgeDepthConfig(enabled=False)))
     assert pipeline.config.depth.method_for(obj_id) == "guard"
     seen = pipeline._estimate_object(obj_id, det, crop, mask_prob, code_prob, K, 1.0, K, depth, image, [])
     assert seen.edge_refined and seen.depth_refined and seen.source.endswith("+edges+depth")
@@ -264,3 +266,30 @@ def test_the_depth_guard_moves_only_a_peg_pose_the_edges_confirmed():
     unconfirmed = pipeline._estimate_object(obj_id, det, crop, mask_prob, code_prob, K, 1.0, K, depth, blank, [])
     assert unconfirmed.ok and not unconfirmed.edge_refined and not unconfirmed.depth_refined
     assert unconfirmed.source == "zebrapose-cpu"
+
+
+def test_the_joint_edge_and_depth_refinement_runs_before_the_guard():
+    """With depth, an edge-confirmed peg pose is refined on its edges and shaft depth together first
+    (hdlr.perception.edge_depth); with a 3 mm depth bias (the realistic sensor's are of that size) it
+    stays within about the bias of the pose the image shows."""
+    from types import SimpleNamespace
+
+    from hdlr.perception.estimator import EstimatorConfig, PoseEstimatorPipeline
+
+    obj_id = 1
+    R, _ = cv2.Rodrigues(POSES[obj_id][0])
+    t = POSES[obj_id][1]
+    image, _ = _render(obj_id, R, t)
+    crop, mask_prob, code_prob, centroids, box = _pipeline_inputs(obj_id, R, t, bits=12)
+    caster = _caster(obj_id)[0]
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    pixels = np.stack([u.ravel(), v.ravel()], axis=1).astype(float)
+    hit, p = caster.cast(pixels, K, R, t)
+    depth = np.zeros((H, W), np.float32)
+    depth[pixels[hit, 1].astype(int), pixels[hit, 0].astype(int)] = (p[hit] @ R.T + t)[:, 2] + 3.0  # a 3 mm bias
+    det = SimpleNamespace(box_xywh=box, score=0.9)
+    pipeline = PoseEstimatorPipeline(None, {}, {obj_id: centroids + [0.0, 0.0, 4.0]},
+                                     EstimatorConfig(depth_refine=True))
+    seen = pipeline._estimate_object(obj_id, det, crop, mask_prob, code_prob, K, 1.0, K, depth, image, [])
+    assert seen.edge_refined and "+edges+edge-depth" in seen.source, seen.source
+    assert np.linalg.norm(seen.X_CO.translation() * 1000.0 - t) < 4.0

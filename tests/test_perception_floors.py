@@ -71,8 +71,9 @@ def test_depth_refinement_fixes_the_range_on_unbiased_depth_and_the_slab_normal_
         assert m["abs_tz_mm"]["median"] <= 3, (name, m)
         assert m["rotation_error_deg"]["median"] <= 0.5, (name, m)
     # Realistic depth carries a per-case bias (0.5 % scale, 2 mm offset std) that whatever depth
-    # translates inherits; the default methods keep the peg's RGB pose (the held peg lies mostly
-    # under the sensor's minimum range) and fit the slab's plane (measured on a 100-image
+    # translates inherits; the default methods refine the peg on its edges and its shaft's depth
+    # together, then guard its range (the held peg lies mostly under the sensor's minimum range),
+    # and fit the slab's plane (measured on a 100-image
     # realistic development split of approach views: slab normal median 0.20 -> 0.04 deg;
     # docs/perception.md).
     realistic = PoseEstimatorPipeline.load_default(depth_refine=True, config=EstimatorConfig(threads=1))
@@ -83,7 +84,9 @@ def test_depth_refinement_fixes_the_range_on_unbiased_depth_and_the_slab_normal_
         assert m["abs_tx_mm"]["median"] <= 2 and m["abs_ty_mm"]["median"] <= 2, (name, m)
         assert m["abs_tz_mm"]["median"] <= 6, (name, m)
         assert m["rotation_error_deg"]["median"] <= 1, (name, m)
-    assert rgbd["peg"]["abs_tz_mm"] == rgb["peg"]["abs_tz_mm"]  # the peg keeps its RGB pose
+    # The peg's range from its edges and its shaft's depth together (hdlr.perception.edge_depth): on
+    # these 8 renders mean |t_z| 4.13 mm with RGB alone, 1.27 with depth (median 0.99 -> 0.85).
+    assert rgbd["peg"]["abs_tz_mm"]["mean"] < rgb["peg"]["abs_tz_mm"]["mean"]
     assert rgbd["slab"]["depth_refined"] >= 0.75 * rgbd["slab"]["estimates"]
     assert rgbd["slab"]["rotation_error_deg"]["median"] < rgb["slab"]["rotation_error_deg"]["median"]
 

@@ -230,11 +230,16 @@ class _Problem:
 
 
 def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: EdgeRefinementConfig | None = None,
-                           mask: MaskSampler | None = None, occluders=()) -> EdgeRefinementResult:
+                           mask: MaskSampler | None = None, occluders=(), extra=None,
+                           support_slack: float = 0.0) -> EdgeRefinementResult:
     """The pose (R_CM, t_CM mm) refined on the image's edges; the input pose when it cannot be.
 
     image: (H, W, 3) RGB or (H, W) grayscale, full resolution, K its camera matrix; `mask` the
     object's network mask (its face side must be the object's), `occluders` other objects' masks.
+    `extra(R, t, c, B)`: further residuals minimised jointly with the edges' (hdlr.perception.
+    edge_depth: the peg's depth points), (J (n, dof), e (n,), weights (n,)) in pixel units for the
+    step's parameters (rotation about c in the basis B, then translation); the result may then lose
+    up to `support_slack` of the start's edge support.
     """
     config = config or EdgeRefinementConfig()
     R0 = np.asarray(R_CM, dtype=np.float64)
@@ -275,12 +280,12 @@ def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: 
             P, n = P[found], normals[found]
             target = np.einsum("ij,ij->i", uv[found] + offset[found, None] * n, n)  # n . m
             for _ in range(config.steps_per_match):
-                R, t = _robust_step(R, t, P, n, target, K, edges.centre_M, axis, config)
+                R, t = _robust_step(R, t, P, n, target, K, edges.centre_M, axis, config, extra)
             if not _within_limits(R, t, R0, t0, config):
                 return keep("edge refinement diverged (jump beyond the limits)", matches=matches,
                             support_before=support0)
     support1, _ = problem.support(R, t)
-    if support1 < support0:
+    if support1 < support0 - support_slack:
         return keep(f"edge support fell ({support0:.2f} -> {support1:.2f})", matches=matches,
                     support_before=support0, support_after=support1, kept_start=True)
     return EdgeRefinementResult(R, t, True, matches, support0, support1)
@@ -305,7 +310,7 @@ def edge_support(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: EdgeRefine
     return problem.support(R, t)
 
 
-def _robust_step(R, t, P_M, n, target, K, centre_M, axis_M, config):
+def _robust_step(R, t, P_M, n, target, K, centre_M, axis_M, config, extra=None):
     X = P_M @ R.T + t
     Z = X[:, 2]
     uv = X[:, :2] / Z[:, None] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
@@ -332,6 +337,10 @@ def _robust_step(R, t, P_M, n, target, K, centre_M, axis_M, config):
         return R, t
     H = (J * w[:, None]).T @ J
     g = (J * w[:, None]).T @ e
+    if extra is not None:
+        J_x, e_x, w_x = extra(R, t, c, B)
+        H += (J_x * w_x[:, None]).T @ J_x
+        g += (J_x * w_x[:, None]).T @ e_x
     H += config.damping * np.diag(np.diag(H)) + 1e-9 * np.eye(len(H))
     try:
         x = -np.linalg.solve(H, g)

@@ -12,7 +12,6 @@ focal length, 384 px = the 640x480 stream), so every network sees objects at the
 
 import dataclasses
 import functools
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -20,47 +19,17 @@ import numpy as np
 
 from hdlr.perception import look_geometry
 from hdlr.perception.depth_refinement import icp_target, refine_pose_with_depth
+from hdlr.perception.edge_depth import refine_with_edges_and_depth
 from hdlr.perception.edge_models import object_edges
 from hdlr.perception.edge_refinement import MaskSampler, edge_support, refine_pose_with_edges
 from hdlr.perception.estimator_config import EstimatorConfig
 from hdlr.perception.look_geometry import depth_primitives, full_resolution_mask, image_problem, orthonormal
 from hdlr.perception.pattern_aliases import grid_pitches_mm, resolve_aliases
+from hdlr.perception.pose_estimate import OBJECT_NAMES, SOURCE_NETWORK, PoseEstimate  # noqa: F401 (re-exported)
 from hdlr.perception.pose_solver import SquareCrop, correspondences_from_codes, solve_pnp
 from hdlr.perception.primitive_fits import model_pixels
 from hdlr.perception.priors import prior_box, prior_search, within_gate
 from hdlr.perception.weights import WEIGHTS_DIR, build_network, load_weights
-
-OBJECT_NAMES = {1: "peg", 2: "slab"}
-SOURCE_NETWORK = "zebrapose-cpu"
-
-
-@dataclass
-class PoseEstimate:
-    """The pose of object O in the camera frame C (metres), or None with the reason."""
-
-    obj_id: int
-    X_CO: object | None  # pydrake.math.RigidTransform
-    # Confidence: the detection score times the pose's verification, which is the fraction of the
-    # model's projected contour found on image edges (within 1.5 px) when the edge refinement
-    # applied, else the PnP inlier ratio.
-    score: float
-    inliers: int = 0
-    inlier_ratio: float = 0.0
-    reason: str = ""
-    # What produced it: "zebrapose-cpu" (optionally "+edges", "+depth") or "oracle: ground truth + noise".
-    source: str = SOURCE_NETWORK
-    detection_box: tuple | None = None
-    detection_score: float = 0.0
-    depth_refined: bool = False
-    edge_refined: bool = False
-    edge_support: float = 0.0  # fraction of contour samples on an edge at the final RGB pose
-    from_prior: bool = False  # the edge refinement started from the given prior pose, not PnP's
-    # Visible-mask pixels (image coordinates) the pose came from, for drawing and depth refinement.
-    mask_uv: np.ndarray | None = field(default=None, repr=False)
-
-    @property
-    def ok(self) -> bool:
-        return self.X_CO is not None
 
 
 class PoseEstimatorPipeline:
@@ -370,6 +339,11 @@ class PoseEstimatorPipeline:
         if refine_edges and not edge_refined and OBJECT_NAMES.get(obj_id) in self.config.require_verified:
             return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,
                                 reason="not verified: the edge refinement could not confirm the pose", **base)
+        if edge_refined and depth_mm is not None and obj_id == 1 and self.config.edge_depth.enabled:
+            R, t, joint, _ = refine_with_edges_and_depth(R, t, rgb, K, self._edges(obj_id), depth_mm,
+                                                         self._raycaster(obj_id), self.model(obj_id)[0],
+                                                         self.config.edge_depth, self.config.min_verification)
+            source += "+edge-depth" if joint else ""
         method = self.config.depth.method_for(obj_id)
         # The guard trusts RGB in all but the range: a pose the edges did not confirm may sit beside
         # the object, its pixels on the background (a test case: a raw PnP peg pose 10 mm off

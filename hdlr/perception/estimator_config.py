@@ -4,6 +4,7 @@ networks, edge and depth refinement, and priors."""
 from dataclasses import dataclass, field
 
 from hdlr.perception.depth_refinement import DepthRefinementConfig
+from hdlr.perception.edge_depth import EdgeDepthConfig
 from hdlr.perception.edge_refinement import EdgeRefinementConfig
 from hdlr.perception.pose_solver import PnpConfig
 
@@ -87,6 +88,10 @@ class EstimatorConfig:
     # Refine the RGB pose with the depth image (when one is given).
     depth_refine: bool = False
     depth: DepthRefinementConfig = field(default_factory=DepthRefinementConfig)
+    # With depth, the peg's edge-refined pose is refined on its edges and its shaft's depth points
+    # together before the depth refinement (hdlr.perception.edge_depth): its silhouette leaves a
+    # family of nearer-and-tilted poses that RGB cannot tell apart.
+    edge_depth: EdgeDepthConfig = field(default_factory=EdgeDepthConfig)
     pnp: PnpConfig = field(default_factory=PnpConfig)
     # Torch threads used by the networks (1: on the shared 2-core machine a second thread only
     # waited, benchmarks/results/bench_perception.json).

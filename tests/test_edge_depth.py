@@ -112,3 +112,26 @@ def test_the_estimator_runs_it_by_default_and_can_turn_it_off():
     assert not scenario.perception.network.edge_depth.enabled
     with pytest.raises(Exception, match="px_per_mn"):
         load_scenario(None, data=["{perception: {network: {edge_depth: {px_per_mn: 1.0}}}}"])
+
+
+def test_a_pose_off_along_its_axis_slides_back_to_the_shafts_end(scene):
+    # 15 mm along its own axis beyond the real tip, the pose's shaft covers the real one: no shaft
+    # point moves, only where the shaft's depth points end tells.
+    import dataclasses
+
+    from hdlr.perception.edge_depth import _slide_to_shaft_end
+
+    R, t = scene["R"], scene["t"]
+    everything = dataclasses.replace(EdgeDepthConfig(), max_points=1 << 30)
+    config = EdgeDepthConfig()
+
+    def slide(t0, support=0.0):
+        term = shaft_depth(R, t0, scene["depth"], K, scene["caster"], scene["vertices"], 20.0, 280.0, 4.0, everything)
+        return _slide_to_shaft_end(R, t0, support, scene["image"], K, object_edges(1), config, term, 4.0)
+
+    _, t_slid, moved = slide(t + 15.0 * R[:, 2])
+    assert moved < -8.0 and np.linalg.norm(t_slid - t) < 3.0
+    assert slide(t + 15.0 * R[:, 2], support=1.01)[2] == 0.0  # only where the edges agree better
+    assert slide(t)[2] == 0.0  # at the truth the shaft's depth ends where the model's does
+    no_points = dataclasses.replace(config, slide_min_mm=0.0)
+    assert _slide_to_shaft_end(R, t, 0.0, scene["image"], K, object_edges(1), no_points, None, 4.0)[2] == 0.0

@@ -17,6 +17,7 @@ are used (the peg is nearest the camera: nothing stands in front of it); the tip
 are left to the edges.
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,6 +58,15 @@ class EdgeDepthConfig:
     # The edge search of the joint refinement (px): the start is already on the image's edges.
     edges: EdgeRefinementConfig = field(default_factory=lambda: EdgeRefinementConfig(
         search_px=6.0, levels=4, steps_per_match=4))
+    # The shaft's end in depth: the `end_quantile` of its valid points' positions along the axis
+    # (within `end_band_mm` of the surface). Where it lies more than `slide_min_mm` short of the
+    # pose's shaft end, and the pose slid along its axis by that much has more edge support, the slid
+    # pose is taken (0: off). At the true poses of 41 development looks the quantile lay 0.6 mm
+    # beyond to 5.8 mm short of the model's end (one look 27 mm beyond: a flying pixel); three
+    # looks 13-19 mm off along the axis slid to 0.4-4.0 mm.
+    end_quantile: float = 0.99
+    end_band_mm: float = 3.0
+    slide_min_mm: float = 8.0
     # The joint pose may lose this much edge support against the start (a member of the family
     # can have more support than the truth: 0.87 against 0.83 in the case above).
     support_slack: float = 0.06
@@ -185,7 +195,36 @@ def refine_with_edges_and_depth(R, t, rgb, K, edges, depth_mm, raycaster, vertic
             notes.append(f"joint pose not confirmed (support {support0:.2f} -> {support1:.2f}, "
                          f"depth {before:.1f} -> {after:.1f} mm)")
         elif best is None or after < best[2]:
-            best = (result.R_CM, result.t_CM_mm, after)
-    if best is None:
-        return R, t, False, "; ".join(notes)
-    return best[0], best[1], True, f"depth {before:.1f} -> {best[2]:.1f} mm"
+            best = (result.R_CM, result.t_CM_mm, after, support1)
+    R1, t1, note = (R, t, "; ".join(notes)) if best is None else (best[0], best[1],
+                                                                   f"depth {before:.1f} -> {best[2]:.1f} mm")
+    R1, t1, slid = _slide_to_shaft_end(R1, t1, support0 if best is None else best[3], rgb, K, edges, config,
+                                       shaft_depth(R1, t1, depth_mm, K, raycaster, vertices, 500.0 * peg.diameter,
+                                                   1000.0 * peg.length, 1000.0 * peg.chamfer,
+                                                   dataclasses.replace(config, max_points=1 << 30)),
+                                       1000.0 * peg.chamfer)
+    if slid:
+        return R1, t1, True, f"{note}; slid {slid:+.1f} mm along the axis onto the shaft's end in depth"
+    return R1, t1, best is not None, note
+
+
+def _slide_to_shaft_end(R, t, support, rgb, K, edges, config: EdgeDepthConfig, term, chamfer):
+    """(R, t, slide mm or 0) of the pose moved along the peg's axis to where the shaft's depth points
+    end, where they end more than `slide_min_mm` short of the pose's shaft and the slid pose has
+    more edge support. A pose off along its own axis moves no shaft point (the joint refinement
+    cannot see it); only the tip's arc and the shaft's end can."""
+    if term is None or config.slide_min_mm <= 0:
+        return R, t, 0.0
+    a = R[:, 2]
+    q = term.X_C - t
+    along = q @ a
+    on = np.abs(np.linalg.norm(q - np.outer(along, a), axis=1) - term.radius) < config.end_band_mm
+    if np.count_nonzero(on) < config.min_points:
+        return R, t, 0.0
+    slide = float(np.quantile(along[on], config.end_quantile)) + chamfer  # the shaft ends at -chamfer
+    if slide > -config.slide_min_mm:
+        return R, t, 0.0
+    t_slid = t + slide * a
+    if edge_support(R, t_slid, rgb, K, edges, config.edges)[0] <= support:
+        return R, t, 0.0
+    return R, t_slid, slide

@@ -40,7 +40,7 @@ class EdgeDepthConfig:
     # True: each point may move along its ray by one common offset, solved at every step (the
     # depth's per-case bias, up to ~12 mm at the peg's range in `realistic`; measured 6.5 mm on a
     # development case, which the absolute depth turns into a pose 2-5 mm too far): the depth then
-    # fixes the shaft's tilt and lateral position by its shape only, and the edges its range. On 38
+    # fixes the shaft's tilt and lateral position by its shape only, and the edges its range. On 41
     # captured development looks that left more poses wrong (> 15 mm: 4 against 2; absolute: the
     # default; docs/perception.md).
     free_offset: bool = False

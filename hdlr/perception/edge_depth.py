@@ -37,13 +37,9 @@ class EdgeDepthConfig:
     # Depth points used (evenly spaced subset of the shaft's pixels) and the fewest that make a term.
     max_points: int = 300
     min_points: int = 20
-    # True: each point may move along its ray by one common offset, solved at every step (the
-    # depth's per-case bias, up to ~12 mm at the peg's range in `realistic`; measured 6.5 mm on a
-    # development case, which the absolute depth turns into a pose 2-5 mm too far): the depth then
-    # fixes the shaft's tilt and lateral position by its shape only, and the edges its range. On 41
-    # captured development looks that left more poses wrong (> 15 mm: 4 against 2; absolute: the
-    # default; docs/perception.md).
-    free_offset: bool = False
+    # The depth is taken as absolute: a free per-look range offset (immune to the sensor's per-case
+    # bias, blind to range-only errors) left more poses wrong on 41 development looks (> 15 mm: 4
+    # against 2; docs/perception.md "Session 13").
     # Robust scale of the depth residuals: at least this (mm); Tukey constant.
     min_scale_mm: float = 1.5
     tukey_c: float = 4.685
@@ -97,26 +93,17 @@ class ShaftDepth:
         return r - self.radius, on, radial, t + np.outer(along, a)
 
     def _rows(self, R, t):
-        """(distances (mm) with the common offset solved, their sensitivity to it, Tukey weights,
-        radial unit vectors, foot points) of the on-shaft points, or None."""
+        """(distances (mm), Tukey weights, radial unit vectors, foot points) of the on-shaft points, or None."""
         d, on, radial, foot = self.distances(R, t)
         if np.count_nonzero(on) < self.config.min_points:
             return None
         d, u, foot = d[on], radial[on] / (d[on] + self.radius)[:, None], foot[on]
-        rays = self.X_C[on] / np.linalg.norm(self.X_C[on], axis=1, keepdims=True)
-        g = np.einsum("ij,ij->i", u, rays)  # d(distance) / d(offset along the ray)
-        w = np.ones_like(d)
-        for _ in range(3):
-            b = -float(np.sum(w * g * d) / max(np.sum(w * g * g), 1e-9)) if self.config.free_offset else 0.0
-            r = d + g * b
-            scale = max(1.4826 * float(np.median(np.abs(r))), self.config.min_scale_mm)
-            z = r / (self.config.tukey_c * scale)
-            w = np.where(np.abs(z) < 1, (1 - z * z) ** 2, 0.0)
-        return r, g, w, u, foot
+        scale = max(1.4826 * float(np.median(np.abs(d))), self.config.min_scale_mm)
+        z = d / (self.config.tukey_c * scale)
+        return d, np.where(np.abs(z) < 1, (1 - z * z) ** 2, 0.0), u, foot
 
     def residual_mm(self, R, t) -> float:
-        """Median absolute distance of the on-shaft points from the surface (mm, the common offset
-        solved); inf without enough points."""
+        """Median absolute distance of the on-shaft points from the surface (mm); inf without enough points."""
         rows = self._rows(R, t)
         return float("inf") if rows is None else float(np.median(np.abs(rows[0])))
 
@@ -125,11 +112,9 @@ class ShaftDepth:
         rows = self._rows(R, t)
         if rows is None:
             return np.zeros((0, B.shape[1] + 3)), np.zeros(0), np.zeros(0)
-        r, g, w, u, foot = rows
+        r, w, u, foot = rows
         # d(distance) = -u . (omega x (foot - c) + v) = -((foot - c) x u) . omega - u . v.
         J = -np.hstack([np.cross(foot - c, u) @ B, u])
-        if self.config.free_offset:  # the offset eliminated (its weighted projection taken out)
-            J = J - np.outer(g, (w * g) @ J / max(float(np.sum(w * g * g)), 1e-9))
         k = self.config.px_per_mm
         return k * J, k * r, w
 
@@ -166,9 +151,10 @@ def refine_with_edges_and_depth(R, t, rgb, K, edges, depth_mm, raycaster, vertic
     from hdlr.models.objects import PegGeometry
 
     peg = PegGeometry()
-    shaft = lambda t_: shaft_depth(R, t_, depth_mm, K, raycaster, vertices, 500.0 * peg.diameter,  # noqa: E731
-                                   1000.0 * peg.length, 1000.0 * peg.chamfer, config)
-    term = shaft(t)
+    shaft = lambda R_, t_, cfg=config: shaft_depth(R_, t_, depth_mm, K, raycaster, vertices,  # noqa: E731
+                                                   500.0 * peg.diameter, 1000.0 * peg.length,
+                                                   1000.0 * peg.chamfer, cfg)
+    term = shaft(R, t)
     if term is None:
         return R, t, False, "too few shaft depth points"
     before = term.residual_mm(R, t)
@@ -178,7 +164,7 @@ def refine_with_edges_and_depth(R, t, rgb, K, edges, depth_mm, raycaster, vertic
         t_ray, moved = t, term
         for _ in range(3):  # ray scaling, re-cast at each shifted pose
             t_ray = t_ray * (1.0 + moved.range_shift_mm / moved.range_mm)
-            moved = shaft(t_ray)
+            moved = shaft(R, t_ray)
             if moved is None or abs(moved.range_shift_mm) < 0.5:
                 break
         starts.append((R, t_ray))
@@ -199,9 +185,7 @@ def refine_with_edges_and_depth(R, t, rgb, K, edges, depth_mm, raycaster, vertic
     R1, t1, note = (R, t, "; ".join(notes)) if best is None else (best[0], best[1],
                                                                    f"depth {before:.1f} -> {best[2]:.1f} mm")
     R1, t1, slid = _slide_to_shaft_end(R1, t1, support0 if best is None else best[3], rgb, K, edges, config,
-                                       shaft_depth(R1, t1, depth_mm, K, raycaster, vertices, 500.0 * peg.diameter,
-                                                   1000.0 * peg.length, 1000.0 * peg.chamfer,
-                                                   dataclasses.replace(config, max_points=1 << 30)),
+                                       shaft(R1, t1, dataclasses.replace(config, max_points=1 << 30)),
                                        1000.0 * peg.chamfer)
     if slid:
         return R1, t1, True, f"{note}; slid {slid:+.1f} mm along the axis onto the shaft's end in depth"

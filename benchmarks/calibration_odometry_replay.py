@@ -1,6 +1,8 @@
 """Record the odometry stream of one simulated calibration, then replay odometry backends on it.
 
-`record` runs `hdlr calibrate`'s simulation once and keeps what the VisualOdometry system saw
+`record` runs `hdlr calibrate`'s simulation once (or, with `--campaign-case SEED:CASE`, one case of
+`hdlr campaign --seed SEED` in the closed loop up to the end of its calibration path) and keeps what
+the VisualOdometry system saw
 (colour, depth, capture time), the K and tool mask it used, the encoder TCP trajectory the
 calibrator recorded and, for the evaluation only, the true camera poses at each frame.
 `replay` runs odometry backends on a recording offline and reports, per backend, the drift, the
@@ -8,6 +10,7 @@ trajectory's shape against the true camera path (per-segment length and directio
 calibration's camera rotation error, the same quantity `hdlr calibrate` reports.
 
     python benchmarks/calibration_odometry_replay.py record --seed 0 --out /tmp/rec0.npz
+    python benchmarks/calibration_odometry_replay.py record --campaign-case 709:16 --out /tmp/rec709_16.npz
     python benchmarks/calibration_odometry_replay.py replay /tmp/rec0.npz \
         --variant '{backend: opencv}' --variant '{backend: features}' --json out.json
 """
@@ -25,14 +28,14 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.math import RotationMatrix
 
 
-def record(seed: int, sensing: str, out: str, extra: list[str]) -> None:
-    from hdlr.experiments import calibration as experiment
-    from hdlr.experiments.loggers import pose_from_vector
-    from hdlr.scenario import load_scenario
+class _LoopDone(Exception):
+    pass
+
+
+def _patch_odometry(frames: dict, meta: dict):
+    """Wraps VisualOdometry._update to keep each frame it tracked; returns the original."""
     from hdlr.systems import visual_odometry
 
-    frames = {"t": [], "color": [], "depth": []}
-    meta = {}
     original = visual_odometry.VisualOdometry._update
 
     def _update(self, context, state):
@@ -46,6 +49,84 @@ def record(seed: int, sensing: str, out: str, extra: list[str]) -> None:
             meta["K"], meta["mask"], meta["clock_offset"] = self._K, self._valid_mask, self._clock_offset
 
     visual_odometry.VisualOdometry._update = _update
+    return original
+
+
+def record_loop(campaign_case: str, out: str, extra: list[str]) -> None:
+    """The closed loop's calibration path of one campaign case (truth: evaluation side only)."""
+    from pydrake.math import RigidTransform
+
+    from hdlr.calibration.matching import kinematic_camera_pose
+    from hdlr.experiments.campaign import make_cases
+    from hdlr.experiments.metrics import true_camera_mount
+    from hdlr.experiments.positioning import run_case
+    from hdlr.scenario import load_scenario
+    from hdlr.systems import visual_odometry
+
+    seed, case = (int(v) for v in campaign_case.split(":"))
+    scenario = make_cases(load_scenario(None, data=extra), case, seed)[case - 1]
+    frames, meta, truth, found = {"t": [], "color": [], "depth": []}, {}, {"t": [], "X_BT": []}, {}
+
+    def bind(pipeline):
+        found["pipeline"] = pipeline
+
+    def observe(context, status):
+        pipeline = found["pipeline"]
+        probe = pipeline.vision.control.station.tcp_probe
+        truth["t"].append(context.get_time())
+        truth["X_BT"].append(np.array(probe.X_AF_output.Eval(probe.GetMyContextFromRoot(context))
+                                      .GetAsMatrix4()))
+        if status.phase == "calibration" and "start" not in found:
+            found["start"] = context.get_time()
+        if "start" in found and (status.phase != "calibration" or status.finished):
+            calibrator = pipeline.calibrator
+            found["outcome"] = calibrator.calibration_output.Eval(calibrator.GetMyContextFromRoot(context))
+            found["X_TC"] = true_camera_mount(pipeline.vision)
+            raise _LoopDone
+
+    original = _patch_odometry(frames, meta)
+    try:
+        run_case(scenario, montage=False, observer=observe, on_build=bind)
+    except _LoopDone:
+        pass
+    finally:
+        visual_odometry.VisualOdometry._update = original
+    if "outcome" not in found:
+        raise SystemExit(f"case {campaign_case} ended before its calibration path")
+    outcome, X_TC = found["outcome"], found["X_TC"]
+    truth_t = np.array(truth["t"])
+
+    def X_BT_true(stamp):
+        return RigidTransform(truth["X_BT"][int(np.argmin(np.abs(truth_t - stamp)))])
+
+    t = np.array(frames["t"])
+    X_BC_true = [X_BT_true(tk) @ X_TC for tk in t]
+    start = found["start"]
+    tcp = outcome.tcp
+    k0 = int(np.argmin(np.abs(tcp.times - start)))
+    X_BT0_measured = RigidTransform(RotationMatrix(tcp.R[k0]), tcp.p[k0])
+    X_kin = kinematic_camera_pose(X_BT0_measured, X_BT_true(start), X_BT_true(start) @ X_TC)
+    summary = {"campaign_case": campaign_case, "calibration_start_s": start,
+               "loop_camera_rotation_error_deg": math.degrees(
+                   RotationMatrix(X_kin.rotation().matrix()).InvertAndCompose(outcome.result.R_BC)
+                   .ToAngleAxis().angle()) if outcome.calibrated else None}
+    np.savez(out, t=t, color=np.array(frames["color"]), depth=np.array(frames["depth"]),
+             K=meta["K"], mask=meta["mask"], clock_offset=meta["clock_offset"],
+             X_BC_true=np.array([X.GetAsMatrix4() for X in X_BC_true]),
+             tcp_t=tcp.times, tcp_R=tcp.R, tcp_p=tcp.p,
+             R_BC_kinematic=X_kin.rotation().matrix(), summary=json.dumps(summary))
+    print(f"case {campaign_case}: {len(t)} frames, {summary}")
+
+
+def record(seed: int, sensing: str, out: str, extra: list[str]) -> None:
+    from hdlr.experiments import calibration as experiment
+    from hdlr.experiments.loggers import pose_from_vector
+    from hdlr.scenario import load_scenario
+    from hdlr.systems import visual_odometry
+
+    frames = {"t": [], "color": [], "depth": []}
+    meta = {}
+    original = _patch_odometry(frames, meta)
     scenario = load_scenario(None, data=[f"{{random_seed: {seed}}}", f"{{sensing: {{preset: {sensing}}}}}", *extra])
     summary, run = experiment.run_calibration(scenario, progress=False)
     visual_odometry.VisualOdometry._update = original
@@ -116,7 +197,9 @@ def rest_direction_rotation(vo, tcp, rests, frame_times) -> np.ndarray:
     return U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
 
 
-def replay(path: str, variants: list[str], out_json: str | None) -> list[dict]:
+def replay(path: str, variants: list[str], out_json: str | None, matchings: list[str] = ()) -> list[dict]:
+    """`matchings`: calibration-section YAML overrides (method, hybrid_mixture, ...) each row's
+    trajectory is also matched with, as `rot_deg_by_matching` (the default matching is `rot_deg`)."""
     from hdlr.calibration.matching import calibrate
     from hdlr.calibration.trajectory import PoseTrajectory
     from hdlr.kinematics import rotation_angle
@@ -131,13 +214,23 @@ def replay(path: str, variants: list[str], out_json: str | None) -> list[dict]:
     tcp = PoseTrajectory(data["tcp_t"], data["tcp_R"], data["tcp_p"])
     rests = _segments(t, tcp.times, tcp.p)
     R_kin = RotationMatrix(data["R_BC_kinematic"])
+    sections = {text: yaml_load_typed(schema=CalibrationSection, data=text, defaults=CalibrationSection())
+                for text in matchings}
+
+    def by_matching(vo):
+        return {text: math.degrees(rotation_angle(R_kin, calibrate(vo, tcp, section).R_BC))
+                for text, section in sections.items()}
+
     results = []
     for text in variants:
         if text == "truth":  # the evaluation's own floor: the true camera motion as the VO
             vo = PoseTrajectory(t + float(data["clock_offset"]), np.array([(X_C00 @ X)[:3, :3] for X in X_BC_true]),
                                 X_C0C_true)
             result = calibrate(vo, tcp, CalibrationSection())
-            print(json.dumps({"variant": text, "rot_deg": math.degrees(rotation_angle(R_kin, result.R_BC))}))
+            row = {"variant": text, "rot_deg": math.degrees(rotation_angle(R_kin, result.R_BC)),
+                   "rot_deg_by_matching": by_matching(vo)}
+            print(json.dumps(row))
+            results.append(row)
             continue
         config = yaml_load_typed(schema=VisualOdometryConfig, data=text, defaults=VisualOdometryConfig())
         accumulator = RgbdOdometryAccumulator(K, config, mask)
@@ -160,6 +253,7 @@ def replay(path: str, variants: list[str], out_json: str | None) -> list[dict]:
                "frames": len(t), "failures": accumulator.num_failures,
                "odometry_ms_per_frame": 1e3 * wall / len(t),
                "rot_deg": math.degrees(rotation_angle(R_kin, result.R_BC)),
+               "rot_deg_by_matching": by_matching(vo),
                "success": bool(result.success),
                "mean_residual_mm": (1e3 * result.residual_mean_abs).round(3).tolist()}
         if X_vo is not None:
@@ -187,16 +281,22 @@ def main() -> None:
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--sensing", default="realistic")
     rec.add_argument("--scenario-text", action="append", default=[])
+    rec.add_argument("--campaign-case", default=None, metavar="SEED:CASE",
+                     help="the closed loop's calibration path of case CASE of `hdlr campaign --seed SEED`")
     rec.add_argument("--out", required=True)
     rep = sub.add_parser("replay")
     rep.add_argument("recording")
     rep.add_argument("--variant", action="append", default=[])
     rep.add_argument("--json", default=None)
+    rep.add_argument("--matching", action="append", default=[],
+                     help="calibration YAML (e.g. '{method: kabsch}') to match each trajectory with as well")
     args = parser.parse_args()
-    if args.command == "record":
+    if args.command == "record" and args.campaign_case:
+        record_loop(args.campaign_case, args.out, args.scenario_text)
+    elif args.command == "record":
         record(args.seed, args.sensing, args.out, args.scenario_text)
     else:
-        replay(args.recording, args.variant or ["{}"], args.json)
+        replay(args.recording, args.variant or ["{}"], args.json, args.matching)
 
 
 if __name__ == "__main__":

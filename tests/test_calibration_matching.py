@@ -185,15 +185,44 @@ hybrid_mixture: {max_iterations: 80}
 
 def test_hybrid_mixture_converges_on_a_recorded_slow_path():
     # The VO and rigid-kinematics trajectories recorded on the calibration path of case 20 of the
-    # realistic test campaign at seed 600: EM crawls to its optimum there (145 iterations) and the
-    # old cap of 100 failed a good calibration.
+    # realistic test campaign at seed 600: with κ uncapped (5000, the old default) EM crawled to
+    # its optimum there (145 iterations) and the old iteration cap of 100 failed a good
+    # calibration; with κ capped at 100 (the default) it converges in about 40.
     data = np.load(Path(__file__).parent / "data" / "calibration_slow_em_seed600_case20.npz")
     vo = PoseTrajectory(data["vo_times"], data["vo_R"], data["vo_p"])
     tcp = PoseTrajectory(data["tcp_times"], data["tcp_R"], data["tcp_p"])
     result = calibrate(vo, tcp, CONFIG, "hybrid_mixture")
     assert result.success, result.failure_reason
-    assert 100 < result.iterations < CONFIG.hybrid_mixture.max_iterations
-    capped = dataclasses.replace(CONFIG, hybrid_mixture=dataclasses.replace(CONFIG.hybrid_mixture, max_iterations=100))
+    assert result.iterations < 100
+    uncapped = dataclasses.replace(CONFIG, hybrid_mixture=dataclasses.replace(CONFIG.hybrid_mixture, max_kappa=5000.0))
+    crawling = calibrate(vo, tcp, uncapped, "hybrid_mixture")
+    assert crawling.success, crawling.failure_reason
+    assert 100 < crawling.iterations < CONFIG.hybrid_mixture.max_iterations
+    capped = dataclasses.replace(
+        uncapped, hybrid_mixture=dataclasses.replace(uncapped.hybrid_mixture, max_iterations=100))
     slow = calibrate(vo, tcp, capped, "hybrid_mixture")
     assert not slow.success and "did not converge" in slow.failure_reason
-    assert math.degrees(rotation_angle(slow.R_BC, result.R_BC)) < 0.05
+    assert math.degrees(rotation_angle(slow.R_BC, crawling.R_BC)) < 0.05
+
+
+def test_hybrid_mixture_is_not_dragged_by_biased_directions_of_motion():
+    # The VO (the default ICP odometry replayed on the loop's own recording) and rigid-kinematics
+    # trajectories of the calibration path of case 16 of the realistic test campaign at seed 709,
+    # and the kinematic camera rotation with the true mount (the truth, from the evaluation side).
+    # The VO's few-tenths-of-a-millimetre errors along the moving stretches tilt the directions
+    # of motion together; with κ uncapped they outweighed the positions (0.62 deg off).
+    data = np.load(Path(__file__).parent / "data" / "calibration_loop_seed709_case16.npz")
+    vo = PoseTrajectory(data["vo_times"], data["vo_R"], data["vo_p"])
+    tcp = PoseTrajectory(data["tcp_times"], data["tcp_R"], data["tcp_p"])
+    R_kinematic = RotationMatrix(data["R_BC_kinematic"])
+
+    def error_deg(config):
+        result = calibrate(vo, tcp, config, "hybrid_mixture")
+        assert result.success, result.failure_reason
+        return math.degrees(rotation_angle(result.R_BC, R_kinematic))
+
+    assert error_deg(CONFIG) < 0.2
+    kabsch = math.degrees(rotation_angle(calibrate(vo, tcp, CONFIG, "kabsch").R_BC, R_kinematic))
+    assert error_deg(CONFIG) < kabsch + 0.05
+    uncapped = dataclasses.replace(CONFIG, hybrid_mixture=dataclasses.replace(CONFIG.hybrid_mixture, max_kappa=5000.0))
+    assert error_deg(uncapped) > 0.45

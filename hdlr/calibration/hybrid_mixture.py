@@ -29,8 +29,13 @@ class HybridMixtureConfig:
     min_sigma: float = 0.0001
     # Initial von Mises–Fisher concentration κ of the orientation vectors.
     initial_kappa: float = 10.0
-    # Ceiling on κ (≈ 0.8° spread).
-    max_kappa: float = 5000.0
+    # Ceiling on κ (1/√κ ≈ 5.7° spread). The orientation vectors here are directions of motion
+    # taken from the same positions (central differences over keyframes 4 mm apart), so a VO error
+    # of a few tenths of a millimetre that persists along a stretch of the path tilts them together:
+    # a bias, not a spread, which the ML estimate of κ cannot see. Uncapped (5000, 0.8°) it let
+    # those directions outweigh the positions and cost up to 0.5° on the loop's calibration paths
+    # (docs/calibration.md, "Directions of motion"); 100 leaves them a weak cue.
+    max_kappa: float = 100.0
     # Initial weight w of the uniform outlier component; re-estimated within the bounds below.
     initial_outlier_weight: float = 0.05
     min_outlier_weight: float = 0.01

@@ -9,6 +9,8 @@ against the truth at its image time, in the camera frame:
   angle between them, which is what the orientation phase aligns (its estimate minus the truth);
 - the translation error of each object along camera x / y / z (mm);
 - the eq:psm4 position error's lateral error in the hole frame, estimated minus true (mm).
+Each row also keeps the checker's reasons (`peg_reason`, `slab_reason`) and, for an estimate it
+rejected, that pose's camera-frame translation and axis errors (`*_rejected_t_mm`, `*_rejected_axis_deg`).
 Estimates are grouped by phase and by whether the camera stood still (the looks the
 look-then-move sequencer uses) or moved. Truth is read here, on the evaluation side only.
 
@@ -86,6 +88,8 @@ def grade(truth: TruthRecorder, logs) -> list[dict]:
     X_O2Hk, z_o = logs.X_O2Hk, logs.depth_offset
     for stamp in sorted(logs.raw):
         X1, X2 = logs.raw[stamp][:2]
+        reasons = logs.raw[stamp][2]
+        R1, R2 = logs.rejected.get(stamp, (None, None))
         i = truth.at(stamp)
         j0, j1 = truth.at(stamp - 0.1), truth.at(stamp + 0.1)
         moved_mm = 1e3 * np.linalg.norm(truth.X_WC[j1].translation() - truth.X_WC[j0].translation())
@@ -99,6 +103,12 @@ def grade(truth: TruthRecorder, logs) -> list[dict]:
         if X2 is not None:
             row["slab_normal_deg"] = _axis_deg(X2.rotation().matrix()[:, 2], T2.rotation().matrix()[:, 2])
             row["slab_t_mm"] = [float(v) for v in 1e3 * (X2.translation() - T2.translation())]
+        for name, X, T, why in (("peg", R1, T1, reasons[0]), ("slab", R2, T2, reasons[1])):
+            if why:
+                row[f"{name}_reason"] = why
+            if X is not None:  # what the checker refused, graded like the rest
+                row[f"{name}_rejected_t_mm"] = [float(v) for v in 1e3 * (X.translation() - T.translation())]
+                row[f"{name}_rejected_axis_deg"] = _axis_deg(X.rotation().matrix()[:, 2], T.rotation().matrix()[:, 2])
         if X1 is not None and X2 is not None:
             est = alignment.axis_angle_deg(X1.rotation(), X2.rotation())
             true = alignment.axis_angle_deg(T1.rotation(), T2.rotation())

@@ -61,11 +61,17 @@ class ConsistencyConfig:
     # case differ by under 1.5 deg here (the camera's mount error seen through the crane's turns).
     max_target_turn_deg: float = 3.0
     target_track_window: int = 30
-    # The first slab position the check remembers must be confirmed: this many consecutive slab
-    # estimates (each passing the other checks) within max_target_shift of each other; until then
-    # each is rejected ("awaiting confirmation"). One outlying first look then cannot lock out every
-    # later, correct one (measured: 4 of 20 seed-100 campaign cases under realistic sensing).
+    # The first slab position the check remembers must be confirmed: this many slab estimates (each
+    # passing the other checks) among the last `target_candidate_window` that agree with each other
+    # as the track check demands afterwards (within max_target_shift, normals within
+    # max_target_turn_deg); until then each is rejected ("awaiting confirmation"). One outlying
+    # first look then cannot lock out every later, correct one (measured: 4 of 20 seed-100 campaign
+    # cases under realistic sensing). Not only consecutive ones, and the normal too: a realistic
+    # test case (seed 710, case 12) alternated look by look between the slab and a fit 160 mm off
+    # with its normal 30-55 deg off; consecutive estimates never agreed until two of the wrong mode
+    # did (within 150 mm, 17 deg apart), and that track then refused the slab for 6 s.
     target_confirmations: int = 2
+    target_candidate_window: int = 6
     # The peg rides with the camera: its pose in C is constant. Once `peg_confirmations` consecutive
     # peg estimates (each passing the other checks) agree within peg_track_tolerance (m; deg between
     # their symmetry axes, the spin about which no image shows), the peg has a track: the robust mean
@@ -152,17 +158,17 @@ PEG_ACCEPTED = "peg_accepted"
 PEG_CANDIDATES = "peg_candidates"
 
 
-def confirm_target(X_BO2: RigidTransform, candidates: tuple, config: ConsistencyConfig) -> tuple[str, tuple]:
-    """Before any slab position is remembered: ('' when this one completes a run of
-    `target_confirmations` agreeing positions, else why not yet; the run so far)."""
-    if candidates and np.linalg.norm(X_BO2.translation() - candidates[-1].translation()) <= config.max_target_shift:
-        candidates = candidates + (X_BO2,)
-    else:
-        candidates = (X_BO2,)
+def confirm_target(X_BO2: RigidTransform, candidates: tuple, config: ConsistencyConfig
+                   ) -> tuple[str, tuple, tuple]:
+    """Before any slab position is remembered: ('' when this one and enough of the recent
+    unconfirmed ones agree (`target_confirmations` in all), else why not yet; the recent unconfirmed
+    positions to keep; the ones that agreed with this one, which confirm it)."""
+    agreeing = tuple(X for X in candidates if not check_target_shift(X_BO2, (X, None), config))
     needed = max(1, int(config.target_confirmations))
-    if len(candidates) >= needed:
-        return "", ()
-    return f"awaiting confirmation ({len(candidates)} of {needed} looks agree)", candidates
+    if len(agreeing) + 1 >= needed:
+        return "", (), agreeing
+    kept = (candidates + (X_BO2,))[-max(1, int(config.target_candidate_window)):]
+    return f"awaiting confirmation ({len(agreeing) + 1} of {needed} looks agree)", kept, ()
 
 
 def peg_track_offset(X_CO1: RigidTransform, X_track: RigidTransform) -> tuple[float, float]:
@@ -260,9 +266,9 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
                     if e.valid else e for e in estimates.estimates)
         rejected = sum(e.valid for e in estimates.estimates)
         return dataclasses.replace(estimates, source=source, estimates=out), dict(previous), rejected
-    reasons, candidates, peg_candidates = {}, None, None
+    reasons, candidates, peg_candidates, slab_run = {}, None, None, ()
     # the agreeing looks a confirmation completes
-    peg_run, slab_run = previous.get(PEG_CANDIDATES, ()), previous.get(TARGET_CANDIDATES, ())
+    peg_run = previous.get(PEG_CANDIDATES, ())
     for estimate in estimates.estimates:
         if not estimate.valid:
             continue
@@ -283,7 +289,7 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
         if not why and estimate.obj_id == slab_id:
             why, label = check_target_shift(X_BT @ X, previous.get(TARGET_IN_BASE), config), "target"
             if not why and previous.get(TARGET_IN_BASE) is None and config.max_target_shift > 0:
-                why, candidates = confirm_target(X_BT @ X, previous.get(TARGET_CANDIDATES, ()), config)
+                why, candidates, slab_run = confirm_target(X_BT @ X, previous.get(TARGET_CANDIDATES, ()), config)
         if not why and last is not None and estimates.stamp - last[1] <= config.jump_max_age_s:
             # Only against a recent look: an outlier that slipped through (or a move made
             # while the object was not seen) must not lock every later estimate out.
@@ -310,8 +316,8 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
                 previous[PEG_TRACK] = _track_update(previous, PEG_ACCEPTED, estimate.X_CO,
                                                     peg_run if peg_candidates == () else (), config.peg_track_window)
             if estimate.obj_id == slab_id:
-                track = _track_update(previous, TARGET_ACCEPTED, X_BT @ estimate.X_CO,
-                                      slab_run if candidates == () else (), config.target_track_window)
+                track = _track_update(previous, TARGET_ACCEPTED, X_BT @ estimate.X_CO, slab_run,
+                                      config.target_track_window)
                 previous[TARGET_IN_BASE] = (track, estimates.stamp)
         if (estimate.obj_id == peg_id and not estimate.valid and track_on and config.peg_track_stand_in
                 and PEG_TRACK in previous):

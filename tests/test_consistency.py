@@ -110,6 +110,43 @@ def test_the_first_slab_position_needs_agreeing_looks_before_it_is_remembered():
     assert rejected == 0 and checked.get(2).valid
 
 
+def test_alternating_slab_modes_confirm_the_one_that_agrees_with_itself():
+    """Seed 710, case 12 (realistic, RGB-D): look by look the slab estimate alternated between the
+    slab and a fit 160 mm off with its normal 30-55 deg off (turned about the vertical, so upright
+    and facing). Consecutive looks never agreed until two wrong ones did, whose track then refused
+    the slab. Now the recent looks count, and only those whose normals agree too."""
+    config = ConsistencyConfig(peg_track_tolerance=0.0)
+
+    def wrong(turn_deg):  # turned about the slab's vertical (its y axis) and 160 mm aside
+        return RigidTransform(SLAB.rotation() @ _R([0, turn_deg, 0]), SLAB.translation() + [-0.16, 0.0, 0.0])
+
+    def right(dx):
+        return RigidTransform(SLAB.translation() + [dx, 0.0, 0.0])
+
+    sequence = [wrong(31.6), right(0.002), wrong(51.9), right(0.001), wrong(35.1), wrong(52.0),
+                right(0.001), wrong(54.0), wrong(54.2), right(0.002)]
+    previous, accepted = {}, []
+    for k, slab in enumerate(sequence):
+        checked, previous, _ = _check(_set(0.3 * (k + 1), X_CO1_NOMINAL, slab), previous, config=config)
+        if checked.get(2).valid:
+            accepted.append(k)
+    assert accepted == [3, 6, 9]  # the slab, confirmed by its own earlier look; every wrong fit refused
+    np.testing.assert_allclose(previous[consistency.TARGET_IN_BASE][0].translation(),
+                               (X_BT @ right(0.0015)).translation(), atol=1e-3)
+    # Two wrong fits that agree in position but not in normal (17 deg apart) never confirm.
+    previous = {}
+    for k, slab in enumerate([wrong(35.1), wrong(52.0)]):
+        checked, previous, _ = _check(_set(0.3 * (k + 1), X_CO1_NOMINAL, slab), previous, config=config)
+    assert not checked.get(2).valid and checked.get(2).reason.endswith("(1 of 2 looks agree)")
+    assert consistency.TARGET_IN_BASE not in previous
+    # The unconfirmed looks kept are the last target_candidate_window.
+    assert len(previous[consistency.TARGET_CANDIDATES]) == 2
+    previous = {}
+    for k in range(10):
+        _, previous, _ = _check(_set(0.3 * (k + 1), X_CO1_NOMINAL, wrong(10.0 * k)), previous, config=config)
+    assert len(previous[consistency.TARGET_CANDIDATES]) == config.target_candidate_window
+
+
 def test_the_slab_may_not_move_in_the_base_however_old_the_last_look():
     config = ConsistencyConfig()
     _, previous, _ = _check(_set(0.0, X_CO1_NOMINAL, SLAB), config=config)

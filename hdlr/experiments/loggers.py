@@ -67,6 +67,8 @@ class RunLogs:
     X_BT_d: list = dataclasses.field(default_factory=list)
     X_WO2_true: list = dataclasses.field(default_factory=list)
     raw: dict = dataclasses.field(default_factory=dict)  # stamp -> (X_CO1, X_CO2, reasons)
+    # ... and the poses the checker rejected (None where not rejected), for grading its decisions.
+    rejected: dict = dataclasses.field(default_factory=dict)  # stamp -> (X_CO1, X_CO2)
     filtered: dict = dataclasses.field(default_factory=dict)  # stamp -> (X_CO1, X_CO2)
     images: dict = dataclasses.field(default_factory=dict)  # label -> (rgb, X_CO1, X_CO2)
     # Servo mode: per tracker stamp, (orientation error deg, remaining error in Hk (3,) m, and per
@@ -127,6 +129,9 @@ class EstimateRecorder:
             e1, e2 = raw.get(PEG_OBJ_ID), raw.get(SLAB_OBJ_ID)
             self.logs.raw[raw.stamp] = (e1.X_CO if e1.valid else None,
                                         e2.X_CO if e2.valid else None, (e1.reason, e2.reason))
+            if e1.reason.startswith("rejected") or e2.reason.startswith("rejected"):
+                self.logs.rejected[raw.stamp] = tuple(e.X_CO if e.reason.startswith("rejected") else None
+                                                      for e in (e1, e2))
         filtered = gma.estimates_output.Eval(gma.GetMyContextFromRoot(context))
         if filtered.stamp == filtered.stamp and filtered.stamp not in self.logs.filtered:
             e1, e2 = filtered.get(PEG_OBJ_ID), filtered.get(SLAB_OBJ_ID)

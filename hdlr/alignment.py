@@ -104,6 +104,19 @@ def position_reference(R_BT: RotationMatrix, p_BT: np.ndarray, p_delta_B: np.nda
     return RigidTransform(R_BT, np.asarray(p_BT, dtype=float) + np.asarray(p_delta_B))
 
 
+def turn_about_tip_reference(R_BT: RotationMatrix, p_BT: np.ndarray, p_delta_B: np.ndarray,
+                             R_BC: RotationMatrix, R_delta: RotationMatrix, p_CO1: np.ndarray
+                             ) -> RigidTransform:
+    """eq:psm6 with a turn: the TCP reference that moves the peg tip by p_Δ (base) and turns the
+    tool by the camera-frame rotation R_Δ (eq:rotdiff) about the tip, which sits at p_CO1 in the
+    camera and so at R_BC·p_CO1 from the camera in the base (the mount offset, a few cm at most,
+    taken as the camera's: the tip then moves by that offset times the turn's angle)."""
+    R_turn = R_BC @ R_delta @ R_BC.inverse()  # the camera-frame rotation, in the base
+    tip_B = R_BC.matrix() @ np.asarray(p_CO1, dtype=float)
+    p = np.asarray(p_BT, dtype=float) + np.asarray(p_delta_B) + tip_B - R_turn.matrix() @ tip_B
+    return RigidTransform(R_turn @ R_BT, p)
+
+
 # --------------------------------------------------------------------------- evaluation
 
 def true_tip_error_in_hole(X_WO1: RigidTransform, X_WO2: RigidTransform, X_O2Hk: RigidTransform,

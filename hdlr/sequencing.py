@@ -37,11 +37,10 @@ class SequencerConfig:
     hole_index: int = 3
     # Depth offset z_o of eq:psm4: the tip stops this far in front of the hole (m).
     depth_offset: float = 0.010
-    # Approach in two stages: while the measured lateral error exceeds approach_lateral_tolerance
-    # (m), a position command stops approach_standoff (m) further back than depth_offset, so that
-    # the depth error of an early command (calibration, depth bias) cannot put the peg on the
-    # slab's face beside the hole (measured under realistic sensing: a development case touched the
-    # face 0.6 mm deep on its first position command, 33 mm off the hole's axis). 0 turns it off.
+    # Approach in two stages: while the lateral error exceeds approach_lateral_tolerance (m), a
+    # position command stops approach_standoff (m) further back than depth_offset (0: off), so an
+    # early depth error cannot put the peg on the slab's face (a development case touched it 0.6 mm
+    # deep, 33 mm off the hole's axis, on its first position command under realistic sensing).
     approach_standoff: float = 0.03
     approach_lateral_tolerance: float = 0.004
     # Update period of the sequencer (s); it also runs the calibration path's executor.
@@ -52,14 +51,20 @@ class SequencerConfig:
     samples_per_look: int = 15
     # A look during which one object has had no accepted estimate for this long aborts the task (s).
     look_timeout_s: float = 6.0
-    # A look still short of its samples after this long aborts too (s): vision is not lost, but too
-    # many estimates are rejected for the filter to fill (measured: 1 case in 10 needed over 6 s).
+    # A look still short of its samples after this long aborts too (s): too many estimates rejected
+    # for the filter to fill (measured: 1 case in 10 needed over 6 s).
     look_max_s: float = 30.0
     # Orientation: converged under this peg-axis error (deg); at most this many commands; after
     # the last one the task goes on only under the acceptance angle (deg).
     orientation_tolerance_deg: float = 0.25
     max_orientation_commands: int = 4
     orientation_accept_deg: float = 1.5
+    # Orientation refined near the slab (deg; 0: off; docs/pipeline.md "Near orientation"): RGB
+    # sees the slab's normal 1.5-4 deg off from afar, ~0.1-0.3 deg near. After the first position
+    # command, a look whose axis error exceeds it turns the tool about the peg tip by eq:rotdiff
+    # with its position correction (at most max_near_orientation_commands); R_BC turns with it.
+    near_orientation_tolerance_deg: float = 0.0
+    max_near_orientation_commands: int = 2
     # Position: converged when the lateral and depth errors are under these (m).
     lateral_tolerance: float = 0.0012
     depth_tolerance: float = 0.006
@@ -69,11 +74,9 @@ class SequencerConfig:
     max_command_rotation_deg: float = 25.0
     # Time for the calibrator to publish its result after the path (s).
     calibration_timeout_s: float = 10.0
-    # A calibrated camera rotation R_BC farther than this from the kinematic camera rotation
-    # (the encoders' R_BT at the path start; the camera is the nominal tcp frame) is refused
-    # (deg): mounting error (up to ~2 deg) and boom bending (~0.5 deg) stay well inside it, a
-    # calibration from failed odometry does not (measured: 169 deg from garbage frames that the
-    # odometry did not flag, docs/faults.md).
+    # A calibrated R_BC farther than this from the kinematic camera rotation (the encoders' R_BT at
+    # the path start) is refused (deg): mount error (<= ~2 deg) and bending (~0.5 deg) stay well
+    # inside it, a calibration from failed odometry does not (169 deg from garbage, docs/faults.md).
     max_calibration_rotation_deg: float = 5.0
     # Held after convergence, for the last-5-s metrics (s).
     final_hold_s: float = 6.0
@@ -301,8 +304,7 @@ class LookThenMove:
                                      f"kinematic camera rotation > {c.max_calibration_rotation_deg:g}"
                                      " deg")
         s = self._next_phase(s, t, "position")
-        # The first position look, like any look after a move, counts only estimates taken
-        # after the crane settled at the end of the path.
+        # The first position look, like any after a move, counts only estimates after settling.
         return self._status(s, calibration=calibration, step="settling", note="")
 
     def _position(self, s, t, X_CO1, X_CO2, X_BT, goal_status):
@@ -312,7 +314,8 @@ class LookThenMove:
         lateral, depth = float(np.hypot(p_Hk[0], p_Hk[1])), float(abs(p_Hk[2]))
         s = self._status(s, position_error_Hk=tuple(float(v) for v in p_Hk))
         n = s.status.count("position")
-        if lateral < c.lateral_tolerance and depth < c.depth_tolerance:
+        turn = self._near_turn(s, X_CO1, X_CO2, n)
+        if turn is None and lateral < c.lateral_tolerance and depth < c.depth_tolerance:
             return self._finish(s, t, converged=True, reason="")
         if n >= c.max_position_commands:
             return self._finish(s, t, converged=False, reason=(
@@ -321,10 +324,32 @@ class LookThenMove:
         if lateral > c.approach_lateral_tolerance and c.approach_standoff > 0:
             # Not yet over the hole: stop short by the standoff (along the hole's normal, like z_o).
             p_C = alignment.position_error_C(X_CO1, X_CO2, self.X_O2Hk, c.depth_offset + c.approach_standoff)
-        p_B = alignment.calibrated_error(s.status.calibration.R_BC, p_C)  # eq:psm5
-        goal = alignment.position_reference(
-            s.goal.X_BT_ref.rotation(), X_BT.translation(), p_B)  # eq:psm6
+        R_BC = self._R_BC(s)
+        p_B = alignment.calibrated_error(R_BC, p_C)  # eq:psm5
+        if turn is None:
+            goal = alignment.position_reference(
+                s.goal.X_BT_ref.rotation(), X_BT.translation(), p_B)  # eq:psm6
+            return self._send(s, t, goal, goal_status)
+        goal = alignment.turn_about_tip_reference(s.goal.X_BT_ref.rotation(), X_BT.translation(), p_B,
+                                                  R_BC, turn, X_CO1.translation())
+        s = self._status(s, commands=_add(s.status.commands, "near_orientation", 1))
         return self._send(s, t, goal, goal_status)
+
+    def _near_turn(self, s, X_CO1, X_CO2, n):
+        """The camera-frame rotation of a near-orientation command (eq:rotdiff), or None."""
+        c = self.config
+        if (c.near_orientation_tolerance_deg > 0 and n >= 1
+                and s.status.count("near_orientation") < c.max_near_orientation_commands
+                and alignment.axis_angle_deg(X_CO1.rotation(), X_CO2.rotation()) > c.near_orientation_tolerance_deg):
+            return alignment.symmetric_rotation_difference(X_CO1.rotation(), X_CO2.rotation())
+        return None
+
+    def _R_BC(self, s):
+        """The calibrated R_BC, turned as the tool has been since the calibration path."""
+        R_BC = s.status.calibration.R_BC
+        if s.status.count("near_orientation") == 0 or not s.path.waypoints:
+            return R_BC
+        return s.goal.X_BT_ref.rotation() @ s.path.waypoints[0].rotation().inverse() @ R_BC
 
     # ------------------------------------------------------------------ helpers
 

@@ -189,3 +189,51 @@ def test_a_position_command_stands_off_until_the_peg_is_over_the_hole():
         p_C = alignment.position_error_C(X_CO1, X_CO2, X_O2HK, offset)
         expected = X_BT.translation() + X_BT.rotation().matrix() @ p_C
         assert np.allclose(sent.goal.X_BT_ref.translation(), expected, atol=1e-9), lateral
+
+
+def test_near_orientation_turns_the_tool_about_the_peg_tip_and_the_calibration_with_it():
+    from hdlr import alignment
+    from hdlr.kinematics import rotation_angle
+
+    config = dataclasses.replace(CONFIG, near_orientation_tolerance_deg=0.5, max_near_orientation_commands=1)
+    logic = _logic(config)
+    state, _ = _converged_look(logic, 5.0)
+    # The calibrated camera 2 deg off the nominal, the path started from X_BT.
+    R_BC = X_BT.rotation() @ RollPitchYaw(np.radians([2.0, 0.0, 0.0])).ToRotationMatrix()
+    calibration = types.SimpleNamespace(success=True, R_BC=R_BC)
+    path = CalibrationPathStatus(waypoints=(X_BT,))
+    state = _apply(state, {"status": dataclasses.replace(state.status, phase="position", calibration=calibration),
+                           "path": path})
+    # The hole right under the tip but its normal 3 deg off the peg's axis: converged in position.
+    R_CHk = RollPitchYaw(np.radians([3.0, 0.0, 0.0])).ToRotationMatrix()
+    X_CO2 = RigidTransform(R_CHk, X_CO1.translation() + R_CHk.matrix() @ [0.0, 0.0, CONFIG.depth_offset]) \
+        @ X_O2HK.inverse()
+    assert np.allclose(alignment.position_error_C(X_CO1, X_CO2, X_O2HK, CONFIG.depth_offset), 0.0, atol=1e-12)
+    # Before any position command (still far) the look does not turn; it would have converged.
+    far = logic._position(state, 5.0, X_CO1, X_CO2, X_BT, GoalStatus(accepted=1))
+    assert far.status.phase == "done" and far.status.converged
+    near = _apply(state, {"status": dataclasses.replace(state.status, commands=(("position", 1),))})
+    sent = logic._position(near, 5.0, X_CO1, X_CO2, X_BT, GoalStatus(accepted=1))
+    assert sent.status.phase == "position" and sent.status.count("near_orientation") == 1
+    assert sent.status.count("position") == 2  # a near turn is a position command
+    goal = sent.goal.X_BT_ref
+    # The camera turns by eq:rotdiff's camera-frame rotation (3 deg), seen in the base through R_BC ...
+    R_delta = alignment.symmetric_rotation_difference(X_CO1.rotation(), X_CO2.rotation())
+    R_turn = goal.rotation() @ X_BT.rotation().inverse()
+    assert np.allclose(R_turn.matrix(), (R_BC @ R_delta @ R_BC.inverse()).matrix(), atol=1e-12)
+    assert abs(np.degrees(rotation_angle(R_turn, X_BT.rotation().inverse() @ X_BT.rotation())) - 3.0) < 1e-6
+    # ... about the tip: the tip's base position (camera + R_BC p_CO1) is where it was.
+    tip_before = X_BT.translation() + R_BC.matrix() @ X_CO1.translation()
+    tip_after = goal.translation() + (R_turn @ R_BC).matrix() @ X_CO1.translation()
+    assert np.allclose(tip_after, tip_before, atol=1e-12)
+    # Afterwards the peg's axis agrees with the hole's: the next look converges, and eq:psm5 uses
+    # R_BC turned with the tool.
+    after = _apply(near, {"status": sent.status, "goal": sent.goal})
+    assert np.allclose(logic._R_BC(after).matrix(), (R_turn @ R_BC).matrix(), atol=1e-12)
+    X_CO2_aligned = RigidTransform(X_CO1.rotation(), X_CO1.translation() + [0.0, 0.0, CONFIG.depth_offset]) \
+        @ X_O2HK.inverse()
+    done = logic._position(after, 6.0, X_CO1, X_CO2_aligned, goal, GoalStatus(accepted=2))
+    assert done.status.phase == "done" and done.status.converged
+    # At most max_near_orientation_commands: then the misaligned look converges on position alone.
+    limit = logic._position(after, 6.0, X_CO1, X_CO2, goal, GoalStatus(accepted=2))
+    assert limit.status.phase == "done"

@@ -123,6 +123,8 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
                              "end_s": end, "duration_s": end - starts[phase],
                              "command_times_s": [c[1] for c in status.command_times
                                                  if c[0] == phase]}
+    if "position" in phases:  # of its commands, those that also turned the tool (docs/pipeline.md)
+        phases["position"]["near_orientation_commands"] = status.count("near_orientation")
 
     vision = pipeline.vision
     calibration = calibration_summary(status.calibration, logs, starts.get("calibration"),

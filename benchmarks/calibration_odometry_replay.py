@@ -18,6 +18,7 @@ calibration's camera rotation error, the same quantity `hdlr calibrate` reports.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
@@ -32,10 +33,12 @@ class _LoopDone(Exception):
     pass
 
 
-def _patch_odometry(frames: dict, meta: dict):
-    """Wraps VisualOdometry._update to keep each frame it tracked; returns the original."""
+@contextlib.contextmanager
+def _recording_odometry():
+    """Within: VisualOdometry keeps each frame it tracks; yields (frames, meta)."""
     from hdlr.systems import visual_odometry
 
+    frames, meta = {"t": [], "color": [], "depth": []}, {}
     original = visual_odometry.VisualOdometry._update
 
     def _update(self, context, state):
@@ -49,7 +52,18 @@ def _patch_odometry(frames: dict, meta: dict):
             meta["K"], meta["mask"], meta["clock_offset"] = self._K, self._valid_mask, self._clock_offset
 
     visual_odometry.VisualOdometry._update = _update
-    return original
+    try:
+        yield frames, meta
+    finally:
+        visual_odometry.VisualOdometry._update = original
+
+
+def _save(out: str, frames: dict, meta: dict, X_BC_true: list, tcp, X_kin, summary: dict) -> None:
+    np.savez(out, t=np.array(frames["t"]), color=np.array(frames["color"]), depth=np.array(frames["depth"]),
+             K=meta["K"], mask=meta["mask"], clock_offset=meta["clock_offset"],
+             X_BC_true=np.array([X.GetAsMatrix4() for X in X_BC_true]),
+             tcp_t=tcp.times, tcp_R=tcp.R, tcp_p=tcp.p,
+             R_BC_kinematic=X_kin.rotation().matrix(), summary=json.dumps(summary))
 
 
 def record_loop(campaign_case: str, out: str, extra: list[str]) -> None:
@@ -60,12 +74,12 @@ def record_loop(campaign_case: str, out: str, extra: list[str]) -> None:
     from hdlr.experiments.campaign import make_cases
     from hdlr.experiments.metrics import true_camera_mount
     from hdlr.experiments.positioning import run_case
+    from hdlr.kinematics import rotation_angle
     from hdlr.scenario import load_scenario
-    from hdlr.systems import visual_odometry
 
     seed, case = (int(v) for v in campaign_case.split(":"))
     scenario = make_cases(load_scenario(None, data=extra), case, seed)[case - 1]
-    frames, meta, truth, found = {"t": [], "color": [], "depth": []}, {}, {"t": [], "X_BT": []}, {}
+    truth, found = {"t": [], "X_BT": []}, {}
 
     def bind(pipeline):
         found["pipeline"] = pipeline
@@ -84,13 +98,11 @@ def record_loop(campaign_case: str, out: str, extra: list[str]) -> None:
             found["X_TC"] = true_camera_mount(pipeline.vision)
             raise _LoopDone
 
-    original = _patch_odometry(frames, meta)
-    try:
-        run_case(scenario, montage=False, observer=observe, on_build=bind)
-    except _LoopDone:
-        pass
-    finally:
-        visual_odometry.VisualOdometry._update = original
+    with _recording_odometry() as (frames, meta):
+        try:
+            run_case(scenario, montage=False, observer=observe, on_build=bind)
+        except _LoopDone:
+            pass
     if "outcome" not in found:
         raise SystemExit(f"case {campaign_case} ended before its calibration path")
     outcome, X_TC = found["outcome"], found["X_TC"]
@@ -99,49 +111,34 @@ def record_loop(campaign_case: str, out: str, extra: list[str]) -> None:
     def X_BT_true(stamp):
         return RigidTransform(truth["X_BT"][int(np.argmin(np.abs(truth_t - stamp)))])
 
-    t = np.array(frames["t"])
-    X_BC_true = [X_BT_true(tk) @ X_TC for tk in t]
+    X_BC_true = [X_BT_true(tk) @ X_TC for tk in frames["t"]]
     start = found["start"]
     tcp = outcome.tcp
     k0 = int(np.argmin(np.abs(tcp.times - start)))
     X_BT0_measured = RigidTransform(RotationMatrix(tcp.R[k0]), tcp.p[k0])
     X_kin = kinematic_camera_pose(X_BT0_measured, X_BT_true(start), X_BT_true(start) @ X_TC)
     summary = {"campaign_case": campaign_case, "calibration_start_s": start,
-               "loop_camera_rotation_error_deg": math.degrees(
-                   RotationMatrix(X_kin.rotation().matrix()).InvertAndCompose(outcome.result.R_BC)
-                   .ToAngleAxis().angle()) if outcome.calibrated else None}
-    np.savez(out, t=t, color=np.array(frames["color"]), depth=np.array(frames["depth"]),
-             K=meta["K"], mask=meta["mask"], clock_offset=meta["clock_offset"],
-             X_BC_true=np.array([X.GetAsMatrix4() for X in X_BC_true]),
-             tcp_t=tcp.times, tcp_R=tcp.R, tcp_p=tcp.p,
-             R_BC_kinematic=X_kin.rotation().matrix(), summary=json.dumps(summary))
-    print(f"case {campaign_case}: {len(t)} frames, {summary}")
+               "loop_camera_rotation_error_deg": math.degrees(rotation_angle(
+                   X_kin.rotation(), outcome.result.R_BC)) if outcome.calibrated else None}
+    _save(out, frames, meta, X_BC_true, tcp, X_kin, summary)
+    print(f"case {campaign_case}: {len(frames['t'])} frames, {summary}")
 
 
 def record(seed: int, sensing: str, out: str, extra: list[str]) -> None:
+    from hdlr.calibration.matching import kinematic_camera_pose
     from hdlr.experiments import calibration as experiment
     from hdlr.experiments.loggers import pose_from_vector
     from hdlr.scenario import load_scenario
-    from hdlr.systems import visual_odometry
 
-    frames = {"t": [], "color": [], "depth": []}
-    meta = {}
-    original = _patch_odometry(frames, meta)
     scenario = load_scenario(None, data=[f"{{random_seed: {seed}}}", f"{{sensing: {{preset: {sensing}}}}}", *extra])
-    summary, run = experiment.run_calibration(scenario, progress=False)
-    visual_odometry.VisualOdometry._update = original
-    t = np.array(frames["t"])
+    with _recording_odometry() as (frames, meta):
+        summary, run = experiment.run_calibration(scenario, progress=False)
     X_BC_true = [pose_from_vector(run.X_BT_true[int(np.argmin(np.abs(run.log_times - tk)))]) @ run.X_TC_true
-                 for tk in t]
+                 for tk in frames["t"]]
     X_BT0_true, X_BT0_measured = experiment._truth_at(run, run.outcome.vo.times[0])
-    from hdlr.calibration.matching import kinematic_camera_pose
     X_kin = kinematic_camera_pose(X_BT0_measured, X_BT0_true, X_BT0_true @ run.X_TC_true)
-    np.savez(out, t=t, color=np.array(frames["color"]), depth=np.array(frames["depth"]),
-             K=meta["K"], mask=meta["mask"], clock_offset=meta["clock_offset"],
-             X_BC_true=np.array([X.GetAsMatrix4() for X in X_BC_true]),
-             tcp_t=run.outcome.tcp.times, tcp_R=run.outcome.tcp.R, tcp_p=run.outcome.tcp.p,
-             R_BC_kinematic=X_kin.rotation().matrix(), summary=json.dumps(summary))
-    print(f"seed {seed}: {len(t)} frames, rot {summary.get('camera_rotation_error_deg')}")
+    _save(out, frames, meta, X_BC_true, run.outcome.tcp, X_kin, summary)
+    print(f"seed {seed}: {len(frames['t'])} frames, rot {summary.get('camera_rotation_error_deg')}")
 
 
 def _segments(times, tcp_t, tcp_p, count: int = 3):

@@ -163,7 +163,7 @@ def confirm_target(X_BO2: RigidTransform, candidates: tuple, config: Consistency
     """Before any slab position is remembered: ('' when this one and enough of the recent
     unconfirmed ones agree (`target_confirmations` in all), else why not yet; the recent unconfirmed
     positions to keep; the ones that agreed with this one, which confirm it)."""
-    agreeing = tuple(X for X in candidates if not check_target_shift(X_BO2, (X, None), config))
+    agreeing = tuple(X for X in candidates if not target_disagreement(X_BO2, X, config))
     needed = max(1, int(config.target_confirmations))
     if len(agreeing) + 1 >= needed:
         return "", (), agreeing
@@ -232,8 +232,13 @@ def check_target_shift(X_BO2: RigidTransform, track, config: ConsistencyConfig) 
     """The slab's base-frame pose against its track ((X_BO2, stamp) or None)."""
     if track is None or not config.max_target_shift > 0:
         return ""
-    shift, turn = axis_offset(X_BO2.translation(), X_BO2.rotation().matrix(), track[0].translation(),
-                              track[0].rotation().matrix())  # the slab's normal is its z axis
+    return target_disagreement(X_BO2, track[0], config)
+
+
+def target_disagreement(X_BO2: RigidTransform, X_BO2_other: RigidTransform, config: ConsistencyConfig) -> str:
+    """Why two base-frame slab poses do not agree ('' when they do): position and normal (z axis)."""
+    shift, turn = axis_offset(X_BO2.translation(), X_BO2.rotation().matrix(), X_BO2_other.translation(),
+                              X_BO2_other.rotation().matrix())
     if shift > config.max_target_shift:
         return (f"{1e3 * shift:.0f} mm in the base from the confirmed slab > "
                 f"{1e3 * config.max_target_shift:.0f} mm")

@@ -355,11 +355,16 @@ def test_a_failed_write_fails_the_chunk_without_a_marker(tmp_path, monkeypatch):
 # commit that had passed, 2dce593, run unchanged) gave other ideal bytes and the same realistic ones;
 # opencv 5.0/5.1 and numpy 2.2/2.3/2.4 each give the new bytes, the package was not found. Since
 # then make install pins every package (constraints.txt).
+# Session 15: CI's machines differ in CPU, and the poses' last bits did too: np.linalg.norm of a vector is
+# BLAS's ddot, and OpenBLAS picks its kernel at run time (SkylakeX on AVX-512 machines, Haswell or Zen
+# elsewhere; OPENBLAS_CORETYPE=Haswell reproduced the other machine's hash here). The pose sampler now
+# normalises with math.hypot and transforms with Drake's products; both hashes regenerated (only
+# scene_gt.json / scene_camera.json changed, in the last bits), the same under every OPENBLAS_CORETYPE.
 MIXED = DatasetConfig(images=6, seed=7, width=160, height=120, images_per_chunk=3, images_per_setting=3,
                       approach_probability=0.5)
 PINNED = {
-    "tiny_ideal": ("13b394c1ccdd60e39632c85236b155784ec368ff0fef4cb6a209fb71516a61a3", replace(TINY, sensing="ideal")),
-    "mixed": ("e9c4e073330323d9a2be911519feaf814532b5b2a73b9f449241782a893e0431", MIXED),  # realistic
+    "tiny_ideal": ("e82cba12a1cb39cbc00cb92a2efa6fcad60caa0e433b6dfd15a06a987fe1c87f", replace(TINY, sensing="ideal")),
+    "mixed": ("5dad63c903a2f6dde3b49fa803d0d58e3c0925ff370f214c7afec7c7a3892b9b", MIXED),  # realistic
 }
 
 

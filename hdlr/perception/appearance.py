@@ -14,6 +14,7 @@ turn it into Drake geometry. docs/appearance.md lists every parameter.
 """
 
 import colorsys
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -228,7 +229,7 @@ def _unseen_lights(config: UnseenAppearanceConfig, lighting: str, generator) -> 
         position = np.array([generator.choice([-1, 1]) * _u(generator, [0.3, 0.8]), -_u(generator, [0.2, 0.8]),
                              _u(generator, [-0.2, 0.2])])
         aim = np.array([0.0, 0.0, _u(generator, [0.8, 1.3])])
-        direction = (aim - position) / np.linalg.norm(aim - position)
+        direction = (aim - position) / math.hypot(*(aim - position))  # not BLAS: the same bits on every CPU
         return [LightSpec("spot", "camera", intensity=_u(generator, config.hard_intensity),
                           position=tuple(position), direction=tuple(direction),
                           cone_angle_deg=_u(generator, config.hard_cone_deg)),

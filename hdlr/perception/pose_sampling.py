@@ -12,6 +12,14 @@ import math
 import numpy as np
 
 from hdlr.models.objects import hole_frames
+
+
+def _unit(v):
+    """v / |v| with the length from math.hypot: np.linalg.norm of a vector is BLAS's ddot, whose
+    kernel (and so the last bit) depends on the CPU (OpenBLAS picks SkylakeX or Haswell kernels at
+    run time), and these numbers are written into the dataset's files."""
+    v = np.asarray(v, dtype=float)
+    return v / math.hypot(*v)
 from hdlr.perception.dataset_config import DatasetConfig
 
 
@@ -19,9 +27,8 @@ def _rotation_look_at(z_axis):
     """R_WC whose +z is z_axis and whose +y points as far down (world -z) as possible."""
     from pydrake.math import RotationMatrix
 
-    z = z_axis / np.linalg.norm(z_axis)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
+    z = _unit(z_axis)
+    x = _unit(np.cross(z, [0.0, 0.0, 1.0]))
     y = np.cross(z, x)
     return RotationMatrix(np.column_stack([x, y, z]))
 
@@ -86,21 +93,22 @@ def sample_poses(config: DatasetConfig, camera, generator: np.random.Generator, 
         R_WC = _rotation_look_at(aim - p_WC) @ RotationMatrix.MakeZRotation(roll)
         X_WC = RigidTransform(R_WC, p_WC)
         # The slab faces the camera within the allowed angle (its normal is -z_O2).
-        cos_view = float(np.dot(R_WC.col(2), R_WO2.col(2)))
+        cos_view = float(sum(R_WC.col(2) * R_WO2.col(2)))
         if cos_view < math.cos(np.radians(config.view_angle_max_deg)):
             continue
         X_CO2 = X_WC.inverse() @ X_WO2
         X_CO1 = sample_X_CO1(config, generator)
         # Both objects in front of the near plane; the slab's centre inside the image.
-        p_C_slab = slab_vertices @ X_CO2.rotation().matrix().T + X_CO2.translation()
-        p_C_peg = peg_vertices @ X_CO1.rotation().matrix().T + X_CO1.translation()
+        # (Drake's products, not numpy's BLAS ones: the same bits on every CPU.)
+        p_C_slab = X_CO2.multiply(slab_vertices.T).T
+        p_C_peg = X_CO1.multiply(peg_vertices.T).T
         if p_C_slab[:, 2].min() < 0.3 or p_C_peg[:, 2].min() < camera.clipping_near + 0.02:
             continue
         # The peg stays in front of the slab (it may not pierce it).
         if p_C_peg[:, 2].max() >= p_C_slab[:, 2].min():
             continue
-        centre = K @ X_CO2.translation()
-        u_px, v_px = centre[:2] / centre[2]
+        p = X_CO2.translation()
+        u_px, v_px = K[0, 0] * p[0] / p[2] + K[0, 2], K[1, 1] * p[1] / p[2] + K[1, 2]
         if not (0 <= u_px < camera.width and 0 <= v_px < camera.height):
             continue
         return X_WC, X_WO2, X_CO1
@@ -132,9 +140,9 @@ def _sample_approach(config: DatasetConfig, generator: np.random.Generator, R_W_
     # image (its +y along the camera's +y, as after the orientation alignment), then roll.
     z = X_CO2_raw.rotation().col(2)
     x = np.array([1.0, 0.0, 0.0]) - z[0] * z
-    if np.linalg.norm(x) < 0.3:
+    if math.hypot(*x) < 0.3:
         return None
-    x /= np.linalg.norm(x)
+    x = _unit(x)
     upright = RotationMatrix(np.column_stack([x, np.cross(z, x), z]))
     roll = np.radians(generator.uniform(-config.camera_roll_max_deg, config.camera_roll_max_deg))
     R_spin = X_CO2_raw.rotation().inverse() @ upright @ RotationMatrix.MakeZRotation(roll)

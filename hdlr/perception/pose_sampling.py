@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from hdlr.models.objects import hole_frames
+from hdlr.perception.dataset_config import DatasetConfig
 
 
 def _unit(v):
@@ -20,7 +21,6 @@ def _unit(v):
     run time), and these numbers are written into the dataset's files."""
     v = np.asarray(v, dtype=float)
     return v / math.hypot(*v)
-from hdlr.perception.dataset_config import DatasetConfig
 
 
 def _rotation_look_at(z_axis):

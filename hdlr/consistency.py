@@ -72,6 +72,17 @@ class ConsistencyConfig:
     # did (within 150 mm, 17 deg apart), and that track then refused the slab for 6 s.
     target_confirmations: int = 2
     target_candidate_window: int = 6
+    # A track is re-confirmed from later views: `target_reconfirmations` slab estimates among the
+    # last `target_candidate_window` that the track refuses only for their normal (their position
+    # within max_target_shift, their normal within target_reconfirm_turn_deg of the track's), and
+    # that agree with each other as the first confirmation demands, restart the track (0 turns it
+    # off). An RGB-only test case (seed 712, case 8): the track was confirmed from the first, far
+    # views; after the orientation command every look saw the normal 4.0 deg from it (RGB normals
+    # are 1.5-4 deg off, differently from each view) and the case aborted, "vision lost for 6 s".
+    # The wrong mode of seed 701 case 5 (7 deg tilted) stays outside the bound, and the looks that
+    # agree with the track clear the re-confirming ones.
+    target_reconfirmations: int = 3
+    target_reconfirm_turn_deg: float = 6.0
     # The peg rides with the camera: its pose in C is constant. Once `peg_confirmations` consecutive
     # peg estimates (each passing the other checks) agree within peg_track_tolerance (m; deg between
     # their symmetry axes, the spin about which no image shows), the peg has a track: the robust mean
@@ -151,6 +162,7 @@ def check_jump(X_new: RigidTransform, X_previous: RigidTransform | None,
 TARGET_IN_BASE = "slab_in_base"
 TARGET_ACCEPTED = "slab_accepted"
 TARGET_CANDIDATES = "slab_candidates"
+TARGET_RECANDIDATES = "slab_reconfirming"
 # ... and those of the peg's track in C (an X_CO1), the accepted peg estimates it is the mean of, and
 # the agreeing peg estimates before it was confirmed.
 PEG_TRACK = "peg_track"
@@ -169,6 +181,23 @@ def confirm_target(X_BO2: RigidTransform, candidates: tuple, config: Consistency
         return "", (), agreeing
     kept = (candidates + (X_BO2,))[-max(1, int(config.target_candidate_window)):]
     return f"awaiting confirmation ({len(agreeing) + 1} of {needed} looks agree)", kept, ()
+
+
+def reconfirm_target(X_BO2: RigidTransform, X_track: RigidTransform, why: str, candidates: tuple,
+                     config: ConsistencyConfig) -> tuple[str, tuple | None, tuple]:
+    """A slab pose the track refused (`why`): ('' when it and enough recent refused ones re-confirm a
+    new track, else why not; the refused positions to keep (None: unchanged); the agreeing ones, which
+    restart the track with it)."""
+    needed = int(config.target_reconfirmations)
+    shift, turn = axis_offset(X_BO2.translation(), X_BO2.rotation().matrix(), X_track.translation(),
+                              X_track.rotation().matrix())
+    if needed < 1 or shift > config.max_target_shift or turn > config.target_reconfirm_turn_deg:
+        return why, None, ()
+    agreeing = tuple(X for X in candidates if not target_disagreement(X_BO2, X, config))
+    if len(agreeing) + 1 >= needed:
+        return "", (), agreeing
+    kept = (candidates + (X_BO2,))[-max(1, int(config.target_candidate_window)):]
+    return f"{why} (re-confirming: {len(agreeing) + 1} of {needed} looks agree)", kept, ()
 
 
 def peg_track_offset(X_CO1: RigidTransform, X_track: RigidTransform) -> tuple[float, float]:
@@ -272,6 +301,7 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
         rejected = sum(e.valid for e in estimates.estimates)
         return dataclasses.replace(estimates, source=source, estimates=out), dict(previous), rejected
     reasons, candidates, peg_candidates, slab_run = {}, None, None, ()
+    recandidates, slab_rerun = None, None  # the track's re-confirmation
     # the agreeing looks a confirmation completes
     peg_run = previous.get(PEG_CANDIDATES, ())
     for estimate in estimates.estimates:
@@ -292,9 +322,15 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
             why, peg_candidates = check_peg_track(X, previous, config)
             label = "peg track" if why else label
         if not why and estimate.obj_id == slab_id:
-            why, label = check_target_shift(X_BT @ X, previous.get(TARGET_IN_BASE), config), "target"
-            if not why and previous.get(TARGET_IN_BASE) is None and config.max_target_shift > 0:
+            track = previous.get(TARGET_IN_BASE)
+            why, label = check_target_shift(X_BT @ X, track, config), "target"
+            if not why and track is None and config.max_target_shift > 0:
                 why, candidates, slab_run = confirm_target(X_BT @ X, previous.get(TARGET_CANDIDATES, ()), config)
+            elif why:
+                why, recandidates, slab_rerun = reconfirm_target(X_BT @ X, track[0], why,
+                                                                 previous.get(TARGET_RECANDIDATES, ()), config)
+            elif track is not None:
+                recandidates = ()  # a look that agrees with the track
         if not why and last is not None and estimates.stamp - last[1] <= config.jump_max_age_s:
             # Only against a recent look: an outlier that slipped through (or a move made
             # while the object was not seen) must not lock every later estimate out.
@@ -309,6 +345,8 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
     out, previous = [], dict(previous)
     if candidates is not None:
         previous[TARGET_CANDIDATES] = candidates
+    if recandidates is not None:
+        previous[TARGET_RECANDIDATES] = recandidates
     if peg_candidates is not None:
         previous[PEG_CANDIDATES] = peg_candidates
     track_on = config.peg_track_tolerance > 0
@@ -321,6 +359,8 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
                 previous[PEG_TRACK] = _track_update(previous, PEG_ACCEPTED, estimate.X_CO,
                                                     peg_run if peg_candidates == () else (), config.peg_track_window)
             if estimate.obj_id == slab_id:
+                if recandidates == () and slab_rerun is not None:  # re-confirmed: the track restarts
+                    previous[TARGET_ACCEPTED] = slab_rerun
                 track = _track_update(previous, TARGET_ACCEPTED, X_BT @ estimate.X_CO, slab_run,
                                       config.target_track_window)
                 previous[TARGET_IN_BASE] = (track, estimates.stamp)

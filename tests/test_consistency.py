@@ -192,6 +192,47 @@ def test_the_slab_track_is_a_robust_mean_and_a_tilted_or_drifting_fit_is_rejecte
     assert np.linalg.norm(previous[consistency.TARGET_IN_BASE][0].translation() - track.translation()) < 0.003
 
 
+def test_later_views_that_agree_with_each_other_reconfirm_the_slab_track_for_its_normal_only():
+    """Seed 712, case 8 (RGB-only): the track was confirmed from the far first views; after the
+    orientation command every look saw the normal 4 deg from it. Three such looks that agree with each
+    other restart the track; a 7 deg mode (seed 701, case 5) never does, nor one far off in position,
+    and a look that agrees with the old track clears the re-confirming ones."""
+    config = ConsistencyConfig(peg_track_tolerance=0.0)
+    previous, stamp = {}, 0.0
+
+    def look(slab):
+        nonlocal previous, stamp
+        stamp += 0.3
+        checked, previous, _ = _check(_set(stamp, X_CO1_NOMINAL, slab), previous, config=config)
+        return checked.get(2)
+
+    assert look(SLAB).reason.endswith("awaiting confirmation (1 of 2 looks agree)")
+    for _ in range(3):
+        assert look(SLAB).valid
+    turned = RigidTransform(_R([4.0, 0.0, 0.0]), SLAB.translation() + [0.0, 0.0, 0.01])
+    first = look(turned)
+    assert first.reason == ("rejected: target: normal 4.0 deg in the base from the confirmed slab's > 3 deg "
+                            "(re-confirming: 1 of 3 looks agree)")
+    assert look(turned).reason.endswith(": 2 of 3 looks agree)")
+    assert look(SLAB).valid  # the old track is still right: the re-confirming looks are gone
+    assert previous[consistency.TARGET_RECANDIDATES] == ()
+    assert look(turned).reason.endswith(": 1 of 3 looks agree)")
+    assert look(RigidTransform(_R([7.0, 0.0, 0.0]), SLAB.translation())).reason.endswith("> 3 deg")
+    assert look(turned).reason.endswith(": 2 of 3 looks agree)")
+    assert look(turned).valid  # re-confirmed: the track restarts from the three
+    track = previous[consistency.TARGET_IN_BASE][0]
+    assert track.IsNearlyEqualTo(X_BT @ turned, 1e-9)
+    assert len(previous[consistency.TARGET_ACCEPTED]) == 3
+    assert look(SLAB).reason.endswith("(re-confirming: 1 of 3 looks agree)")  # now the old one is 4 deg off
+    # Off: the normal check alone.
+    config = ConsistencyConfig(peg_track_tolerance=0.0, target_reconfirmations=0)
+    previous = {}
+    for _ in range(2):
+        look(SLAB)
+    for _ in range(5):
+        assert look(turned).reason.endswith("confirmed slab's > 3 deg")
+
+
 def test_check_estimates_without_kinematics_rejects_every_valid_estimate():
     estimates = EstimateSet(0.3, 0.6, "oracle", (
         ObjectEstimate(1, X_CO1_NOMINAL, 1.0, "", 0.3),

@@ -4,8 +4,10 @@ looking into a campaign failure offline.
 Runs one case of `hdlr run` (or `--campaign-case SEED:CASE` of `hdlr campaign --seed SEED`, as
 benchmarks/bench_look_errors.py does) up to the last of `--times`, and at each time stores the
 pose stream's rectified colour and depth images (what the estimator is given), its calibrated
-intrinsics, the nominal-mount peg prior the estimator starts from, and the true camera-frame poses
-of the peg and the slab (truth: evaluation side only). The case is stopped after the last capture.
+intrinsics, the nominal-mount peg prior the estimator starts from, the priors the loop gives the
+estimator at that time (the held peg's filtered pose with its gate, the slab's carried by the
+kinematics; NaN where there is none), and the true camera-frame poses of the peg and the slab
+(truth: evaluation side only). The case is stopped after the last capture.
 
     .venv/bin/python benchmarks/capture_looks.py --out /tmp/looks.npz --campaign-case 706:4 --times 1.0 3.0
 
@@ -46,7 +48,17 @@ class LookCapture(TruthRecorder):
         color = np.array(stream.color_output.Eval(sub).data)
         depth = np.array(stream.depth_output.Eval(sub).data)
         X_WC = self.X_WC[-1]
-        self.frames.append(dict(
+        estimator = self.pipeline.pose_estimator
+        priors = estimator.current_priors(estimator.GetMyContextFromRoot(context))
+        loop_priors = {}
+        for obj_id in (1, 2):
+            prior = priors.get(obj_id)
+            pose = np.full((4, 4), np.nan) if prior is None else np.asarray(
+                getattr(prior, "X_CO", prior).GetAsMatrix4())
+            loop_priors[f"prior_X_CO{obj_id}"] = pose
+            loop_priors[f"prior_gate{obj_id}"] = np.array(
+                [getattr(prior, "gate_mm", np.nan), getattr(prior, "gate_deg", np.nan)])
+        self.frames.append(dict(**loop_priors,
             t=context.get_time(), phase=status.phase, color=color[..., :3], depth=depth[..., 0],
             X_CO1=(X_WC.inverse() @ self.X_WO1[-1]).GetAsMatrix4(),
             X_CO2=(X_WC.inverse() @ self.X_WO2[-1]).GetAsMatrix4()))
@@ -84,7 +96,9 @@ def main():
     data = dict(K=np.asarray(vision.pose_stream.K), t=np.array([f["t"] for f in frames]),
                 phase=np.array([f["phase"] for f in frames]),
                 color=np.stack([f["color"] for f in frames]), depth=np.stack([f["depth"] for f in frames]),
-                X_CO1=np.stack([f["X_CO1"] for f in frames]), X_CO2=np.stack([f["X_CO2"] for f in frames]))
+                X_CO1=np.stack([f["X_CO1"] for f in frames]), X_CO2=np.stack([f["X_CO2"] for f in frames]),
+                **{key: np.stack([f[key] for f in frames]) for key in ("prior_X_CO1", "prior_X_CO2",
+                                                                       "prior_gate1", "prior_gate2")})
     data["X_CO1_nominal"] = pipeline[0].X_CO1_nominal.GetAsMatrix4()
     # The case, for benchmarks/replay_looks.py to build its estimator.
     data["scenario_text"] = np.array(args.scenario_text, dtype=str)

@@ -4,8 +4,8 @@ and grades each estimate against the recorded truth: an A/B of estimator setting
 Each capture file holds the case's scenario; the estimator is built as the loop builds it
 (hdlr.diagrams.pipeline.network_config: the case's perception settings, the peg's nominal mount as
 its prior with the widened gate), plus `--scenario-text` overrides. The loop's predicted priors
-(the held peg's filtered pose, the slab's carried one) are not replayed: every look is graded as a
-first look.
+(the held peg's filtered pose, the slab's carried one) are replayed only with `--loop-priors`
+(captures that recorded them); otherwise every look is graded as a first look.
 
     .venv/bin/python benchmarks/replay_looks.py LOOKS.npz... --out benchmarks/results/look_replays/NAME.json \
         [--scenario-text '{perception: {network: {unoccluded: []}}}'] [--rgb-only]
@@ -48,7 +48,24 @@ def case_scenario(capture, overrides: list[str]):
     return scenario
 
 
-def replay(path: Path, overrides: list[str], rgb_only: bool) -> list[dict]:
+def loop_priors(capture, i: int, priors: dict) -> dict:
+    """The fixed priors joined (and overridden) by the ones the loop gave look i, as the loop does."""
+    from hdlr.perception.priors import GatedPrior
+
+    if "prior_X_CO1" not in capture:
+        raise SystemExit("--loop-priors: this capture has no loop priors (captured before they were recorded)")
+    out = dict(priors)
+    for obj_id in (1, 2):
+        pose = capture[f"prior_X_CO{obj_id}"][i]
+        if not np.all(np.isfinite(pose)):
+            continue
+        gate = capture[f"prior_gate{obj_id}"][i]
+        X = RigidTransform(pose)
+        out[obj_id] = GatedPrior(X, float(gate[0]), float(gate[1])) if np.all(np.isfinite(gate)) else X
+    return out
+
+
+def replay(path: Path, overrides: list[str], rgb_only: bool, with_loop_priors: bool = False) -> list[dict]:
     capture = np.load(path)
     scenario = case_scenario(capture, overrides)
     config, priors = network_config(scenario, RigidTransform(capture["X_CO1_nominal"]))
@@ -59,7 +76,8 @@ def replay(path: Path, overrides: list[str], rgb_only: bool) -> list[dict]:
     for i, t in enumerate(capture["t"]):
         depth = capture["depth"][i] if config.depth_refine else None
         start = time.perf_counter()
-        out = estimator.estimate(capture["color"][i], depth, capture["K"], priors)
+        look_priors = loop_priors(capture, i, priors) if with_loop_priors else priors
+        out = estimator.estimate(capture["color"][i], depth, capture["K"], look_priors)
         seconds = time.perf_counter() - start
         for obj_id, estimate in out.items():
             truth = RigidTransform(capture[f"X_CO{obj_id}"][i])
@@ -94,10 +112,12 @@ def main():
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--scenario-text", action="append", default=[], help="YAML overrides (repeatable)")
     parser.add_argument("--rgb-only", action="store_true", help="no depth refinement")
+    parser.add_argument("--loop-priors", action="store_true", help="the priors the loop gave each look")
     args = parser.parse_args()
-    rows = [row for path in args.captures for row in replay(path, args.scenario_text, args.rgb_only)]
+    rows = [row for path in args.captures
+            for row in replay(path, args.scenario_text, args.rgb_only, args.loop_priors)]
     result = dict(captures=[str(p) for p in args.captures], scenario_text=args.scenario_text,
-                  rgb_only=args.rgb_only, summary=summary(rows), looks=rows)
+                  rgb_only=args.rgb_only, loop_priors=args.loop_priors, summary=summary(rows), looks=rows)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     for row in rows:

@@ -246,6 +246,10 @@ class PoseEstimator(LeafSystem):
                 priors[obj_id] = X_BT_now.inverse() @ X_BT_then @ estimate.X_CO
         return priors
 
+    def current_priors(self, context) -> dict:
+        """The priors a look at the context's time would get (for diagnosis: benchmarks/capture_looks.py)."""
+        return self.predicted_priors(context, context.get_abstract_state(int(self._state)).get_value().captures)
+
     def run_estimator(self, context, captures=()) -> EstimateSet:
         """The estimate of the image at the context's time (the heavy part)."""
         t = context.get_time()

@@ -106,13 +106,17 @@ class _Recording:
         return dict(self.result)
 
 
-def test_a_still_target_gets_its_filtered_pose_carried_by_the_kinematics_as_a_prior():
+def test_a_still_target_gets_its_last_accepted_pose_carried_by_the_kinematics_as_a_prior():
+    """The last accepted image is the filtered estimate's stamp; its pose is the system's own raw
+    estimate of that image, not the filtered pose (a GMA of a moving camera's camera-frame poses is
+    the pose of no image: seed 712 case 8, 90 mm off after the calibration path)."""
     from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
     from hdlr.systems.messages import EstimateSet, ObjectEstimate
     from hdlr.systems.pose_estimator import PoseEstimator
 
-    estimator = _Recording({2: (RigidTransform([0, 0, 1.0]), 1.0, "")})
+    X_raw = RigidTransform([0, 0, 1.0])
+    estimator = _Recording({2: (X_raw, 1.0, "")})
     system = PoseEstimator(estimator, [2], 0.3, 0.0, predicted_ids=(2,))
     context = system.CreateDefaultContext()
     system.color_image_input.FixValue(context, ImageRgba8U(4, 4))
@@ -123,14 +127,21 @@ def test_a_still_target_gets_its_filtered_pose_carried_by_the_kinematics_as_a_pr
     simulator = Simulator(system, context)
     simulator.AdvanceTo(0.01)  # image 0 at t = 0, nothing filtered yet: no prior
     assert estimator.priors == [None]
-    X_CO = RigidTransform([0.1, 0.2, 1.0])
-    filtered = EstimateSet(0.0, 0.0, "gma", (ObjectEstimate(2, X_CO, 1.0, "", 0.0),))
+    X_filtered = RigidTransform([0.1, 0.2, 1.0])  # the average of older looks from elsewhere
+    filtered = EstimateSet(0.0, 0.0, "gma", (ObjectEstimate(2, X_filtered, 1.0, "", 0.0),))
     system.filtered_estimates_input.FixValue(context, filtered)
     X_BT_now = RigidTransform([4.5, 0.1, 1.5])  # the crane moved 0.1 m
     system.X_BT_measured_input.FixValue(context, X_BT_now)
     simulator.AdvanceTo(0.31)
     prior = estimator.priors[-1][2]
-    assert prior.IsNearlyEqualTo(X_BT_now.inverse() @ X_BT_then @ X_CO, 1e-12)
+    assert prior.IsNearlyEqualTo(X_BT_now.inverse() @ X_BT_then @ X_raw, 1e-12)
+    # The image's raw estimate was refused (no pose kept for it): the filtered pose stands in.
+    estimator.result = {2: (None, 0.0, "not detected")}
+    simulator.AdvanceTo(0.61)  # image 2 at 0.6 s; its raw estimate of image 1 (0.3 s) had a pose
+    filtered = EstimateSet(0.6, 0.6, "gma", (ObjectEstimate(2, X_filtered, 1.0, "", 0.6),))
+    system.filtered_estimates_input.FixValue(context, filtered)
+    simulator.AdvanceTo(0.91)
+    assert estimator.priors[-1][2].IsNearlyEqualTo(X_filtered, 1e-12)
 
 
 def test_an_object_riding_with_the_camera_gets_its_filtered_pose_as_it_is():

@@ -138,7 +138,9 @@ _CAPTURES_KEPT = 400  # two minutes of looks at 0.3 s: a filtered pose held long
 class _EstimatorState:
     published: EstimateSet
     pending: tuple  # ((release time, EstimateSet), …) oldest first
-    captures: tuple = ()  # ((image stamp, X_BT_measured 4x4), …) of the last images, oldest first
+    # ((image stamp, X_BT_measured 4x4, {predicted obj_id: its raw X_CO 4x4}), …) of the last images,
+    # oldest first
+    captures: tuple = ()
 
     def __deepcopy__(self, memo):
         return self
@@ -187,10 +189,15 @@ class PoseEstimator(LeafSystem):
         if estimator.needs_truth:
             self.body_poses_input = self.DeclareAbstractInputPort(
                 "body_poses", Value([RigidTransform()]))
-        # Objects that stand still in the world (the slab): each look gets their last filtered pose
+        # Objects that stand still in the world (the slab): each look gets their last accepted pose
         # carried to this image by the rigid kinematics' motion since that pose's image, as a prior
-        # for the estimator (the camera taken at the nominal tcp). Needs an estimator that takes
-        # priors; the inputs ``filtered_estimates`` and ``X_BT_measured`` then exist.
+        # for the estimator (the camera taken at the nominal tcp). The last accepted image is the
+        # filtered estimate's stamp, and its pose is this system's own raw estimate of that image:
+        # not the filtered pose, which averages camera-frame poses of a moving camera into a pose of
+        # no image (after the calibration path of an RGB-only test case, seed 712 case 8, it was
+        # 90 mm off, outside the slab's 80 mm gate, and every look ended "not verified" for 3 s; in
+        # case 3 for 6 s, and the case aborted). Needs an estimator that takes priors; the inputs
+        # ``filtered_estimates`` and ``X_BT_measured`` then exist.
         # Objects that ride with the camera (the peg on the wrist): their last filtered pose is the
         # prior as it is, replacing a fixed one (it has the mount's offsets in it); with `held_gate`
         # (mm, deg) that prior carries this gate, tighter than the nominal mount's (a GatedPrior).
@@ -240,10 +247,11 @@ class PoseEstimator(LeafSystem):
             estimate = filtered.get(obj_id)
             if not estimate.valid:
                 continue
-            then = [X for stamp, X in captures if abs(stamp - estimate.stamp) < 1e-6]
+            then = [capture for capture in captures if abs(capture[0] - estimate.stamp) < 1e-6]
             if then:
-                X_BT_then = RigidTransform(then[-1])
-                priors[obj_id] = X_BT_now.inverse() @ X_BT_then @ estimate.X_CO
+                _, X_BT_then, raw = then[-1]
+                X_CO = RigidTransform(raw[obj_id]) if raw.get(obj_id) is not None else estimate.X_CO
+                priors[obj_id] = X_BT_now.inverse() @ RigidTransform(X_BT_then) @ X_CO
         return priors
 
     def current_priors(self, context) -> dict:
@@ -304,7 +312,9 @@ class PoseEstimator(LeafSystem):
             result = self.run_estimator(context, captures)
             if self._predicted:
                 X_BT = self.X_BT_measured_input.Eval(context).GetAsMatrix4()
-                captures = (captures + ((result.stamp, X_BT),))[-_CAPTURES_KEPT:]
+                raw = {e.obj_id: e.X_CO.GetAsMatrix4() for e in result.estimates
+                       if e.obj_id in self._predicted and e.valid}
+                captures = (captures + ((result.stamp, X_BT, raw),))[-_CAPTURES_KEPT:]
             if result.published <= t + 1e-9:
                 published = result
             else:

@@ -47,6 +47,8 @@ class LookCapture(TruthRecorder):
         sub = system.GetMyContextFromRoot(context)
         color = np.array(stream.color_output.Eval(sub).data)
         depth = np.array(stream.depth_output.Eval(sub).data)
+        if color.size == 0:  # a dropped frame: the next one is captured instead
+            return
         X_WC = self.X_WC[-1]
         estimator = self.pipeline.pose_estimator
         priors = estimator.current_priors(estimator.GetMyContextFromRoot(context))

@@ -376,3 +376,27 @@ def test_output_is_byte_identical_to_the_pinned_hashes(tmp_path, name):
     # Per chunk its three JSON files; per image rgb, depth and two masks of each object.
     assert len(checksums) == 3 * len(config.chunk_sizes()) + 6 * config.images
     assert hashlib.sha256(json.dumps(checksums, sort_keys=True).encode()).hexdigest() == expected
+
+
+def test_the_pinned_bytes_do_not_depend_on_the_blas_kernel(tmp_path):
+    """OpenBLAS picks its kernel per CPU at run time (CI's machines differ); the dataset must not go
+    through it. Forcing the Haswell kernel (AVX2; where the CPU has AVX-512 the default is SkylakeX)
+    in a fresh process gives the pinned bytes."""
+    import subprocess
+    import sys
+
+    expected, _ = PINNED["tiny_ideal"]
+    script = (
+        "import hashlib, json, sys\n"
+        "from dataclasses import replace\n"
+        "from hdlr.experiments.dataset import dataset_checksums, generate_dataset\n"
+        "from hdlr.perception.dataset_config import DatasetConfig\n"
+        "config = replace(DatasetConfig(images=4, seed=5, width=96, height=64, images_per_chunk=2,\n"
+        "                               images_per_setting=2), sensing='ideal')\n"
+        "generate_dataset(config, sys.argv[1], workers=1, progress=False)\n"
+        "print(hashlib.sha256(json.dumps(dataset_checksums(sys.argv[1]), sort_keys=True).encode()).hexdigest())\n")
+    assert replace(TINY, sensing="ideal") == PINNED["tiny_ideal"][1]  # the script's config is the pinned one
+    env = {**os.environ, "OPENBLAS_CORETYPE": "Haswell"}
+    out = subprocess.run([sys.executable, "-c", script, str(tmp_path / "d")], env=env, capture_output=True,
+                         text=True, timeout=300, check=True)
+    assert out.stdout.strip().splitlines()[-1] == expected

@@ -170,17 +170,26 @@ PEG_ACCEPTED = "peg_accepted"
 PEG_CANDIDATES = "peg_candidates"
 
 
+def _agreeing_run(X_BO2: RigidTransform, candidates: tuple, needed: int, config: ConsistencyConfig
+                  ) -> tuple[int, tuple, tuple]:
+    """(how many looks agree, this one included; the recent candidates to keep, () once `needed`
+    agree; the candidates that agree with this one, () until `needed` do)."""
+    agreeing = tuple(X for X in candidates if not target_disagreement(X_BO2, X, config))
+    if len(agreeing) + 1 >= needed:
+        return len(agreeing) + 1, (), agreeing
+    return len(agreeing) + 1, (candidates + (X_BO2,))[-max(1, int(config.target_candidate_window)):], ()
+
+
 def confirm_target(X_BO2: RigidTransform, candidates: tuple, config: ConsistencyConfig
                    ) -> tuple[str, tuple, tuple]:
     """Before any slab position is remembered: ('' when this one and enough of the recent
     unconfirmed ones agree (`target_confirmations` in all), else why not yet; the recent unconfirmed
     positions to keep; the ones that agreed with this one, which confirm it)."""
-    agreeing = tuple(X for X in candidates if not target_disagreement(X_BO2, X, config))
     needed = max(1, int(config.target_confirmations))
-    if len(agreeing) + 1 >= needed:
-        return "", (), agreeing
-    kept = (candidates + (X_BO2,))[-max(1, int(config.target_candidate_window)):]
-    return f"awaiting confirmation ({len(agreeing) + 1} of {needed} looks agree)", kept, ()
+    count, kept, agreeing = _agreeing_run(X_BO2, candidates, needed, config)
+    if count >= needed:
+        return "", kept, agreeing
+    return f"awaiting confirmation ({count} of {needed} looks agree)", kept, agreeing
 
 
 def reconfirm_target(X_BO2: RigidTransform, X_track: RigidTransform, why: str, candidates: tuple,
@@ -193,11 +202,10 @@ def reconfirm_target(X_BO2: RigidTransform, X_track: RigidTransform, why: str, c
                               X_track.rotation().matrix())
     if needed < 1 or shift > config.max_target_shift or turn > config.target_reconfirm_turn_deg:
         return why, None, ()
-    agreeing = tuple(X for X in candidates if not target_disagreement(X_BO2, X, config))
-    if len(agreeing) + 1 >= needed:
-        return "", (), agreeing
-    kept = (candidates + (X_BO2,))[-max(1, int(config.target_candidate_window)):]
-    return f"{why} (re-confirming: {len(agreeing) + 1} of {needed} looks agree)", kept, ()
+    count, kept, agreeing = _agreeing_run(X_BO2, candidates, needed, config)
+    if count >= needed:
+        return "", kept, agreeing
+    return f"{why} (re-confirming: {count} of {needed} looks agree)", kept, agreeing
 
 
 def peg_track_offset(X_CO1: RigidTransform, X_track: RigidTransform) -> tuple[float, float]:

@@ -83,6 +83,14 @@ class ConsistencyConfig:
     # agree with the track clear the re-confirming ones.
     target_reconfirmations: int = 3
     target_reconfirm_turn_deg: float = 6.0
+    # ... without that turn bound while the track is young (fewer than this many accepted looks, and
+    # its window not full; 0: always bounded): a track of a few first views is no better supported
+    # than the rival run that re-confirms. An RGB-only test case (seed 713, case 3): the far slab came
+    # in two modes 7 deg apart (each ~3.7 deg off the truth); the track was confirmed from the first
+    # three looks, then 18 of the next 20 saw the other mode, beyond the bound, and the case aborted
+    # in its orientation phase, "vision lost for 6 s". (Rerun with this: the track took the other
+    # mode, the case calibrated and then aborted in position, its near views 9 deg from that track.)
+    target_young_track_looks: int = 6
     # The peg rides with the camera: its pose in C is constant. Once `peg_confirmations` consecutive
     # peg estimates (each passing the other checks) agree within peg_track_tolerance (m; deg between
     # their symmetry axes, the spin about which no image shows), the peg has a track: the robust mean
@@ -193,14 +201,16 @@ def confirm_target(X_BO2: RigidTransform, candidates: tuple, config: Consistency
 
 
 def reconfirm_target(X_BO2: RigidTransform, X_track: RigidTransform, why: str, candidates: tuple,
-                     config: ConsistencyConfig) -> tuple[str, tuple | None, tuple]:
-    """A slab pose the track refused (`why`): ('' when it and enough recent refused ones re-confirm a
-    new track, else why not; the refused positions to keep (None: unchanged); the agreeing ones, which
-    restart the track with it)."""
+                     config: ConsistencyConfig, track_looks: int | None = None) -> tuple[str, tuple | None, tuple]:
+    """A slab pose the track (of `track_looks` accepted looks; None: a mature one) refused (`why`):
+    ('' when it and enough recent refused ones re-confirm a new track, else why not; the refused
+    positions to keep (None: unchanged); the agreeing ones, which restart the track with it)."""
     needed = int(config.target_reconfirmations)
     shift, turn = axis_offset(X_BO2.translation(), X_BO2.rotation().matrix(), X_track.translation(),
                               X_track.rotation().matrix())
-    if needed < 1 or shift > config.max_target_shift or turn > config.target_reconfirm_turn_deg:
+    young = track_looks is not None and track_looks < min(config.target_young_track_looks,
+                                                          config.target_track_window)
+    if needed < 1 or shift > config.max_target_shift or (turn > config.target_reconfirm_turn_deg and not young):
         return why, None, ()
     count, kept, agreeing = _agreeing_run(X_BO2, candidates, needed, config)
     if count >= needed:
@@ -335,8 +345,9 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
             if not why and track is None and config.max_target_shift > 0:
                 why, candidates, slab_run = confirm_target(X_BT @ X, previous.get(TARGET_CANDIDATES, ()), config)
             elif why:
-                why, recandidates, slab_rerun = reconfirm_target(X_BT @ X, track[0], why,
-                                                                 previous.get(TARGET_RECANDIDATES, ()), config)
+                why, recandidates, slab_rerun = reconfirm_target(
+                    X_BT @ X, track[0], why, previous.get(TARGET_RECANDIDATES, ()), config,
+                    len(previous.get(TARGET_ACCEPTED, ())))
             elif track is not None:
                 recandidates = ()  # a look that agrees with the track
         if not why and last is not None and estimates.stamp - last[1] <= config.jump_max_age_s:

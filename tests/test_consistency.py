@@ -207,7 +207,7 @@ def test_later_views_that_agree_with_each_other_reconfirm_the_slab_track_for_its
         return checked.get(2)
 
     assert look(SLAB).reason.endswith("awaiting confirmation (1 of 2 looks agree)")
-    for _ in range(3):
+    for _ in range(config.target_young_track_looks):  # a track no longer young
         assert look(SLAB).valid
     turned = RigidTransform(_R([4.0, 0.0, 0.0]), SLAB.translation() + [0.0, 0.0, 0.01])
     first = look(turned)
@@ -231,6 +231,44 @@ def test_later_views_that_agree_with_each_other_reconfirm_the_slab_track_for_its
         look(SLAB)
     for _ in range(5):
         assert look(turned).reason.endswith("confirmed slab's > 3 deg")
+
+
+def test_a_young_slab_track_gives_way_to_a_rival_mode_beyond_the_turn_bound():
+    """Seed 713, case 3 (RGB-only): the far slab came in two modes 7 deg apart; the track was
+    confirmed from the first three looks and then refused the other mode, seen in 18 of the next 20,
+    until the case aborted. A track of fewer than target_young_track_looks accepted looks is
+    re-confirmed by three agreeing rival looks whatever their turn; the shift bound stays."""
+    config = ConsistencyConfig(peg_track_tolerance=0.0)
+    previous, stamp = {}, 0.0
+
+    def look(slab):
+        nonlocal previous, stamp
+        stamp += 0.3
+        checked, previous, _ = _check(_set(stamp, X_CO1_NOMINAL, slab), previous, config=config)
+        return checked.get(2)
+
+    for _ in range(3):
+        look(SLAB)
+    assert len(previous[consistency.TARGET_ACCEPTED]) == 3 < config.target_young_track_looks
+    rival = RigidTransform(_R([7.0, 0.0, 0.0]), SLAB.translation() + [0.0, 0.0, 0.02])
+    assert look(rival).reason.endswith("> 3 deg (re-confirming: 1 of 3 looks agree)")
+    assert look(rival).reason.endswith("(re-confirming: 2 of 3 looks agree)")
+    assert look(rival).valid
+    assert previous[consistency.TARGET_IN_BASE][0].IsNearlyEqualTo(X_BT @ rival, 1e-9)
+    # far off in position: never, young or not
+    previous, stamp = {}, 0.0
+    for _ in range(3):
+        look(SLAB)
+    far = RigidTransform(_R([7.0, 0.0, 0.0]), SLAB.translation() + [0.0, 0.0, 0.2])
+    for _ in range(4):
+        assert look(far).reason.endswith("> 150 mm")
+    # off (0): a young track is bounded as a mature one
+    config = ConsistencyConfig(peg_track_tolerance=0.0, target_young_track_looks=0)
+    previous, stamp = {}, 0.0
+    for _ in range(3):
+        look(SLAB)
+    for _ in range(4):
+        assert look(rival).reason.endswith("confirmed slab's > 3 deg")
 
 
 def test_check_estimates_without_kinematics_rejects_every_valid_estimate():

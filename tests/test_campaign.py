@@ -201,6 +201,37 @@ def test_a_campaign_killed_mid_case_resumes_with_nothing_lost(tmp_path, monkeypa
     assert [r["p_WO2"] for r in rows] == [c.scene.objects.p_WO2 for c in make_cases(base, 3, 7)]
 
 
+def test_extend_grows_a_campaign_keeping_its_finished_cases(tmp_path, monkeypatch):
+    """The first N cases of a seed are the same whatever the count, so a 2-case campaign grown to 4
+    runs cases 3 and 4 only, and its rows equal a 4-case campaign run at once (ids included)."""
+    base = load_scenario(data=SMALL)
+    calls = _stub_cases(monkeypatch)
+    small, _, _ = campaign(base, 2, 5, tmp_path / "grown", workers=1, progress=False)
+    with pytest.raises(ValueError, match="cases 2 -> 4.*--extend"):
+        campaign(base, 4, 5, tmp_path / "grown", workers=1, progress=False, resume=True)
+    with pytest.raises(ValueError, match="another campaign.*seed 5 -> 6"):
+        campaign(base, 4, 6, tmp_path / "grown", workers=1, progress=False, extend=True)
+    with pytest.raises(ValueError, match="another campaign.*cases 2 -> 1"):  # never shrinks
+        campaign(base, 1, 5, tmp_path / "grown", workers=1, progress=False, extend=True)
+    first = case_file(tmp_path / "grown", 1).read_bytes()
+    del calls[:]
+    grown, _, mean = campaign(base, 4, 5, tmp_path / "grown", workers=1, progress=False, extend=True)
+    assert case_file(tmp_path / "grown", 1).read_bytes() == first and mean["success"] == "4/4"
+    cases = make_cases(base, 4, 5)
+    assert calls == [c.scene.objects.p_WO2 for c in cases[2:]]  # only the new cases ran
+    at_once, _, _ = campaign(base, 4, 5, tmp_path / "at_once", workers=1, progress=False)
+    assert [r["p_WO2"] for r in grown] == [r["p_WO2"] for r in at_once] == [c.scene.objects.p_WO2 for c in cases]
+    assert grown[:2] == small and grown[2]["campaign"] == at_once[2]["campaign"]
+    manifest = json.loads((tmp_path / "grown" / MANIFEST).read_text())
+    summary = json.loads((tmp_path / "grown" / "summary.json").read_text())
+    assert manifest["extends"] == [small[0]["campaign"]] and summary["resumed_cases"] == [1, 2]
+    assert json.loads((tmp_path / "grown" / "cases.json").read_text()) == grown
+    # resumed again at its new size: nothing runs, the earlier rows still count
+    del calls[:]
+    again, _, _ = campaign(base, 4, 5, tmp_path / "grown", workers=1, progress=False, resume=True)
+    assert calls == [] and again == grown
+
+
 def test_resume_runs_error_rows_again_and_keeps_their_error(tmp_path, monkeypatch):
     base = load_scenario(data=SMALL)
     broken = tuple(make_cases(base, 3, 4)[1].scene.objects.p_WO2)

@@ -20,6 +20,9 @@ def register(subparsers) -> None:
     again.add_argument("--resume", action="store_true",
                        help="finish the campaign in --out: run only its cases without a finished row "
                             "(same seed, cases and scenario, or refused)")
+    again.add_argument("--extend", action="store_true",
+                       help="grow the campaign in --out to --cases cases (same seed and scenario): its "
+                            "finished cases are kept, the new ones run")
     again.add_argument("--overwrite", action="store_true", help="replace an earlier campaign in --out")
     add_scenario_arguments(parser, task=True)
     parser.add_argument("--workers", type=int, default=2, help="parallel processes (default 2; 1: in this process)")
@@ -40,7 +43,7 @@ def run(args) -> int:
     faults = parse_fault_list(args.faults)
     rows, table, mean = campaign(scenario_from_args(args), args.cases, args.seed, args.out, args.workers,
                                  args.ray_address, progress=not args.quiet, overwrite=args.overwrite,
-                                 resume=args.resume, faults=faults)
+                                 resume=args.resume, faults=faults, extend=args.extend)
     print(table)
     if faults:
         print(fault_table(rows))

@@ -11,7 +11,9 @@ that stops midway keeps every case it finished, and `out/cases.json` (every case
 keys of `hdlr run`'s summary.json) is rewritten from the case files after each one.
 `out/campaign.json` names the campaign (seed, number of cases, the base scenario's hash; the
 base scenario itself is `base_scenario.json`): `resume=True` runs only the cases without a
-finished row of that campaign and refuses a folder of another campaign. `summary.json`,
+finished row of that campaign and refuses a folder of another campaign; `extend=True` also grows a
+campaign to more cases (the first N cases of a seed are the same whatever the count, so the
+finished ones are kept; the manifest's `extends` lists the ids of the smaller campaigns). `summary.json`,
 `table.md` and `table.json` (hdlr.experiments.campaign_table: means over the successful cases,
 failures apart) are rebuilt at the end from every case file.
 """
@@ -149,25 +151,31 @@ def assign_faults(cases: list[Scenario], faults) -> None:
         scenario.faults = FaultsConfig(**{name: section})
 
 
+# The manifest's list of the smaller campaigns an extended one grew from (their ids): not part of
+# what makes the campaign, so an extended campaign has the id of one run at its size at once.
+EXTENDS = "extends"
+
+
 def _campaign_id(manifest: dict) -> str:
+    manifest = {k: v for k, v in manifest.items() if k != EXTENDS}
     return hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def finished_row(out: Path, case: int, campaign_id: str) -> dict | None:
+def finished_row(out: Path, case: int, campaign_ids) -> dict | None:
     """The case's row in out/cases, or None unless it is a finished case of this campaign (a
-    readable row of this case and campaign id, not an error row of the pool)."""
+    readable row of this case and one of the campaign's ids, not an error row of the pool)."""
     row = _read_row(case_file(out, case))
-    if row is None or row.get("case") != case or row.get("campaign") != campaign_id:
+    if row is None or row.get("case") != case or row.get("campaign") not in campaign_ids:
         return None
     return None if row.get("phase") == "error" else row
 
 
-def write_cases_json(out: Path, campaign_id: str | None = None) -> list[dict]:
-    """Rewrites out/cases.json from every readable row in out/cases (of campaign `campaign_id`
-    when given), in case order, so it always holds every case finished so far."""
+def write_cases_json(out: Path, campaign_ids=None) -> list[dict]:
+    """Rewrites out/cases.json from every readable row in out/cases (of the campaign's ids when
+    given), in case order, so it always holds every case finished so far."""
     rows = [row for path in sorted((Path(out) / CASES_DIR).glob("case_*.json"))
             if (row := _read_row(path)) is not None and "case" in row
-            and (campaign_id is None or row.get("campaign") == campaign_id)]
+            and (campaign_ids is None or row.get("campaign") in campaign_ids)]
     rows.sort(key=lambda r: r["case"])
     _write_json(Path(out) / "cases.json", rows)
     return rows
@@ -212,11 +220,11 @@ def run_campaign(cases: list[Scenario], out=None, workers: int = 1, ray_address:
         if result.attempts > 1:
             row["attempts"] = result.attempts
             row["retried_after"] = first_errors.get(result.key)
-        row.update(stamp or {})
+        row.update({k: v for k, v in (stamp or {}).items() if k != EXTENDS})
         row.update((notes or {}).get(result.key, {}))
         if out is not None:
             _write_json(case_file(out, result.key), row)
-            write_cases_json(out, (stamp or {}).get("campaign"))
+            write_cases_json(out, [(stamp or {}).get("campaign"), *((stamp or {}).get(EXTENDS) or ())])
         rows.append(row)
         if progress:
             _print_progress(row, total or len(cases))
@@ -236,11 +244,19 @@ def _print_progress(r: dict, total: int) -> None:
           f"{r.get('worker_wall_s', 0):.0f} s" + "".join(f"; {n}" for n in notes), flush=True)
 
 
-def _prepare_out(out: Path, manifest: dict, resume: bool, overwrite: bool) -> None:
+def _grown(previous: dict, manifest: dict) -> bool:
+    """`manifest` is `previous` with more cases and nothing else changed."""
+    strip = lambda m: {k: v for k, v in m.items() if k not in ("cases", EXTENDS)}  # noqa: E731
+    return strip(previous) == strip(manifest) and int(previous.get("cases", 0)) < int(manifest["cases"])
+
+
+def _prepare_out(out: Path, manifest: dict, resume: bool, overwrite: bool, extend: bool = False) -> dict:
     """Refuses a folder of an earlier campaign unless `overwrite` (then clears it) or, for the
-    same campaign, `resume`; writes the manifest."""
-    if resume and overwrite:
-        raise ValueError("campaign: choose either --resume or --overwrite, not both")
+    same campaign, `resume` (or `extend`: the same campaign with fewer cases); writes the manifest
+    and returns it (with `extends`, the ids of the smaller campaigns its finished rows may be of)."""
+    if (resume or extend) and overwrite:
+        raise ValueError("campaign: choose either --resume / --extend or --overwrite, not both")
+    resume = resume or extend
     if out.exists() and not out.is_dir():
         raise ValueError(f"campaign: {out} exists and is not a folder")
     cases_dir = out / CASES_DIR
@@ -257,12 +273,17 @@ def _prepare_out(out: Path, manifest: dict, resume: bool, overwrite: bool) -> No
         if earlier and previous is None:
             raise ValueError(f"campaign: {cases_dir} holds cases but {out} no {MANIFEST}: not a "
                              "campaign that can be resumed")
-        if previous is not None and previous != manifest:
+        same = previous is not None and _campaign_id(previous) == _campaign_id(manifest)
+        if previous is not None and not same and not (extend and _grown(previous, manifest)):
             changed = ", ".join(f"{k} {previous.get(k)} -> {manifest.get(k)}"
-                                for k in sorted(set(previous) | set(manifest))
+                                for k in sorted(set(previous) | set(manifest) - {EXTENDS})
                                 if previous.get(k) != manifest.get(k))
-            raise ValueError(f"campaign: {out} holds another campaign ({changed}); resume it with "
+            grow = " (--extend grows a campaign to more cases)" if changed.startswith("cases ") and not extend else ""
+            raise ValueError(f"campaign: {out} holds another campaign ({changed}){grow}; resume it with "
                              "its own settings, or choose another --out")
+        if previous is not None:
+            extends = list(previous.get(EXTENDS, ())) + ([] if same else [_campaign_id(previous)])
+            manifest = {**manifest, EXTENDS: extends} if extends else manifest
         for path in cut_short:
             path.unlink()  # a write that was cut short: its case has no row and runs again
     elif earlier or previous is not None:
@@ -274,11 +295,12 @@ def _prepare_out(out: Path, manifest: dict, resume: bool, overwrite: bool) -> No
             path.unlink(missing_ok=True)
     (out / CASES_DIR).mkdir(parents=True, exist_ok=True)
     _write_json(manifest_path, manifest)
+    return manifest
 
 
 def campaign(base: Scenario, cases: int, seed: int, out, workers: int = 2, ray_address: str | None = None,
              progress: bool = True, overwrite: bool = False, resume: bool = False,
-             job: Callable[[int, Scenario], dict] = run_one, faults=()
+             job: Callable[[int, Scenario], dict] = run_one, faults=(), extend: bool = False
              ) -> tuple[list[dict], str, dict]:
     """`hdlr campaign`: makes and runs the cases, writes cases/case_NNN.json (and cases.json) as
     each finishes, then rebuilds cases.json, summary.json, table.md and table.json from all case
@@ -288,19 +310,20 @@ def campaign(base: Scenario, cases: int, seed: int, out, workers: int = 2, ray_a
     Refuses an `out` that holds an earlier campaign unless `overwrite` (finished cases are
     never overwritten by accident) or `resume`: then only the cases without a finished row are
     run (an error row is run again, its error kept as `earlier_error`), and `out` must hold
-    the same campaign (seed, cases, base scenario). `job(case, scenario) -> row` runs one case
+    the same campaign (seed, cases, base scenario); `extend` also takes a folder of the same
+    campaign with fewer cases and runs the cases it lacks. `job(case, scenario) -> row` runs one case
     (default `run_one`; tests pass another module-level function). With `faults` (names from
     hdlr.scenario.faults), case k runs with fault k cycled over the list (`assign_faults`), and
     faults.json (fault -> outcome counts) and faults.md (the fault x outcome table) are written."""
     out = Path(out)
     faults = list(faults)
-    manifest = campaign_manifest(base, cases, seed, faults)
-    _prepare_out(out, manifest, resume, overwrite)
+    manifest = _prepare_out(out, campaign_manifest(base, cases, seed, faults), resume, overwrite, extend)
     _write_text(out / BASE_SCENARIO, scenario_json(base))
-    stamp = {"campaign": _campaign_id(manifest), "code": code_version()}
+    stamp = {"campaign": _campaign_id(manifest), "code": code_version(), EXTENDS: manifest.get(EXTENDS, [])}
+    ids = {stamp["campaign"], *stamp[EXTENDS]}
     scenarios = make_cases(base, cases, seed)
     assign_faults(scenarios, faults)
-    kept = [k for k in range(1, cases + 1) if finished_row(out, k, stamp["campaign"]) is not None]
+    kept = [k for k in range(1, cases + 1) if finished_row(out, k, ids) is not None]
     todo = [k for k in range(1, cases + 1) if k not in kept]
     notes = {k: {"earlier_error": row.get("reason")} for k in todo
              if (row := _read_row(case_file(out, k))) is not None and row.get("phase") == "error"}
@@ -308,7 +331,8 @@ def campaign(base: Scenario, cases: int, seed: int, out, workers: int = 2, ray_a
         for k in todo:
             notes.setdefault(k, {})["fault"] = case_fault(scenarios[k - 1])
     if progress and kept:
-        print(f"  resuming: {len(kept)} of {cases} cases already finished, {len(todo)} to run", flush=True)
+        grown = f" (extended from {len(stamp[EXTENDS])} smaller campaign(s))" if stamp[EXTENDS] else ""
+        print(f"  resuming: {len(kept)} of {cases} cases already finished, {len(todo)} to run{grown}", flush=True)
     start = time.perf_counter()
     if todo:
         run_campaign(scenarios, out, workers, ray_address, progress=progress, todo=todo, job=job,
@@ -317,7 +341,7 @@ def campaign(base: Scenario, cases: int, seed: int, out, workers: int = 2, ray_a
     rows = []
     for k in range(1, cases + 1):
         row = json.loads(case_file(out, k).read_text())
-        if row.get("campaign") != stamp["campaign"]:
+        if row.get("campaign") not in ids:
             raise RuntimeError(f"campaign: {case_file(out, k)} is not a row of this campaign")
         rows.append(row)
     header = campaign_header(base, rows, seed)

@@ -1,5 +1,6 @@
-"""The held peg's prior as a detection of its own (`EstimatorConfig.prior_box`), and the peg's edge
-refinement not hidden by the slab's mask (`EstimatorConfig.unoccluded`).
+"""The held peg's prior as a detection of its own (`EstimatorConfig.prior_box`), the peg's edge
+refinement not hidden by the slab's mask (`EstimatorConfig.unoccluded`), and the starts slid farther
+along the prior's viewing ray (`EstimatorConfig.range_start`).
 
 Seed 706 case 4 lost the peg for 6 s from its first look: the detector's peg peaks were grey pillars,
 the peg's own box scored under the threshold, and the slab's mask, spilling onto the peg's tip in
@@ -162,3 +163,44 @@ def test_the_slabs_mask_does_not_hide_the_pegs_tip(monkeypatch):
         assert peg.ok
         errors[bool(unoccluded)] = np.linalg.norm(1000.0 * peg.X_CO.translation() - t)
     assert errors[True] < 1.5 and errors[False] > 5.0, errors
+
+
+def test_the_held_peg_is_also_refined_from_its_prior_slid_farther_along_its_ray(monkeypatch):
+    """Seed 716, case 20 (RGB-only): every start ended 48-54 mm short of the truth; the prior slid
+    20 and 40 mm farther along its viewing ray and refined ended 2.5 mm short, better confirmed
+    (replays: docs/perception.md). Here: those two starts are refined, from the prior's rotation at
+    its range plus each offset; on a clean render the estimate stays on the truth; off, no such start;
+    a start whose refined pose leaves the prior's gate does not count."""
+    import hdlr.perception.estimator as estimator_module
+
+    R, t = _peg_pose()
+    image, mask = _render(PEG, R, t)
+    v, u = np.nonzero(mask)
+    truth = _TruthNetworks({PEG: (R, t)}, shifted_centroids_mm=(0.0, 0.0, 30.0))  # PnP 30 mm off along the axis
+    _detections(monkeypatch, [Detection(PEG, (u.min(), v.min(), np.ptp(u) + 1, np.ptp(v) + 1), 0.5)])
+    prior_t = t * (1.0 - 20.0 / np.linalg.norm(t))  # 20 mm short of the truth along its ray
+    prior = {PEG: RigidTransform(RotationMatrix(R), prior_t / 1000.0)}
+    starts = []
+    refine = estimator_module.refine_pose_with_edges
+
+    def spy(R0, t0, *args, **kwargs):
+        starts.append(np.asarray(t0, float).copy())
+        return refine(R0, t0, *args, **kwargs)
+
+    monkeypatch.setattr(estimator_module, "refine_pose_with_edges", spy)
+    config = EstimatorConfig(prior_gate_mm=60.0)
+    found = truth.pipeline(config).estimate(image, None, K, prior)[PEG]
+    assert found.ok and np.linalg.norm(1000.0 * found.X_CO.translation() - t) < 1.5
+    ranges = [np.linalg.norm(s) for s in starts]
+    r_prior = np.linalg.norm(prior_t)
+    for offset in config.range_start_offsets_mm:
+        slid = [s for s, r in zip(starts, ranges) if abs(r - (r_prior + offset)) < 1e-6]
+        assert len(slid) == 1 and np.allclose(slid[0] / np.linalg.norm(slid[0]), prior_t / r_prior)
+    starts.clear()
+    off = truth.pipeline(EstimatorConfig(prior_gate_mm=60.0, range_start=[])).estimate(image, None, K, prior)[PEG]
+    assert off.ok and not any(abs(np.linalg.norm(s) - r_prior - 20.0) < 1e-6 for s in starts)
+    # Offsets that land outside the gate: refined there, and not taken.
+    far = EstimatorConfig(prior_gate_mm=60.0, range_start_offsets_mm=[400.0])
+    assert far.prior_gate_mm < 400.0
+    found_far = truth.pipeline(far).estimate(image, None, K, prior)[PEG]
+    assert found_far.ok and np.linalg.norm(1000.0 * found_far.X_CO.translation() - t) < 1.5

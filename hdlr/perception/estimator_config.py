@@ -78,6 +78,16 @@ class EstimatorConfig:
     # peg's own box 0.03, under the threshold), and the prior start alone could not find the tip
     # 34 px along the peg's axis from the nominal mount's.
     prior_box: list[str] = field(default_factory=lambda: ["peg"])
+    # Objects refined from further starts: the prior pose slid farther along its viewing ray by each
+    # of these offsets (mm), each refined and scored as the other starts (the best confirmed wins).
+    # RGB cannot tell the held peg's range in some views (docs/perception.md), and the edge
+    # refinement slides it away from the truth from starts at or short of it: on first looks of
+    # RGB-only test cases (seed 716, cases 20 and 5; seed 713, case 7) the nominal mount's pose slid
+    # to the true range refined to 23-48 mm off, slid 10-40 mm beyond it to within 5 mm (the best
+    # edge support of all), and the loop's own starts had ended 43-62 mm off. The nominal mount's
+    # range is within the camera mount's 15 mm of the truth.
+    range_start: list[str] = field(default_factory=lambda: ["peg"])
+    range_start_offsets_mm: list[float] = field(default_factory=lambda: [20.0, 40.0])
     prior_box_recrops: int = 2
     # Objects nothing stands in front of: other objects' masks are not occluders for their edge
     # refinement. The held peg is nearest the camera, but the slab's mask spills onto the peg's tip in

@@ -192,19 +192,25 @@ def test_the_slab_track_is_a_robust_mean_and_a_tilted_or_drifting_fit_is_rejecte
     assert np.linalg.norm(previous[consistency.TARGET_IN_BASE][0].translation() - track.translation()) < 0.003
 
 
+class _SlabLooks:
+    """Slab looks 0.3 s apart through the checker, its state kept: look(X_CO2) -> the checked slab."""
+
+    def __init__(self, config):
+        self.config, self.previous, self.stamp = config, {}, 0.0
+
+    def __call__(self, slab):
+        self.stamp += 0.3
+        checked, self.previous, _ = _check(_set(self.stamp, X_CO1_NOMINAL, slab), self.previous, config=self.config)
+        return checked.get(2)
+
+
 def test_later_views_that_agree_with_each_other_reconfirm_the_slab_track_for_its_normal_only():
     """Seed 712, case 8 (RGB-only): the track was confirmed from the far first views; after the
     orientation command every look saw the normal 4 deg from it. Three such looks that agree with each
     other restart the track; a 7 deg mode (seed 701, case 5) never does, nor one far off in position,
     and a look that agrees with the old track clears the re-confirming ones."""
-    config = ConsistencyConfig(peg_track_tolerance=0.0)
-    previous, stamp = {}, 0.0
-
-    def look(slab):
-        nonlocal previous, stamp
-        stamp += 0.3
-        checked, previous, _ = _check(_set(stamp, X_CO1_NOMINAL, slab), previous, config=config)
-        return checked.get(2)
+    look = _SlabLooks(ConsistencyConfig(peg_track_tolerance=0.0))
+    config = look.config
 
     assert look(SLAB).reason.endswith("awaiting confirmation (1 of 2 looks agree)")
     for _ in range(config.target_young_track_looks):  # a track no longer young
@@ -215,18 +221,17 @@ def test_later_views_that_agree_with_each_other_reconfirm_the_slab_track_for_its
                             "(re-confirming: 1 of 3 looks agree)")
     assert look(turned).reason.endswith(": 2 of 3 looks agree)")
     assert look(SLAB).valid  # the old track is still right: the re-confirming looks are gone
-    assert previous[consistency.TARGET_RECANDIDATES] == ()
+    assert look.previous[consistency.TARGET_RECANDIDATES] == ()
     assert look(turned).reason.endswith(": 1 of 3 looks agree)")
     assert look(RigidTransform(_R([7.0, 0.0, 0.0]), SLAB.translation())).reason.endswith("> 3 deg")
     assert look(turned).reason.endswith(": 2 of 3 looks agree)")
     assert look(turned).valid  # re-confirmed: the track restarts from the three
-    track = previous[consistency.TARGET_IN_BASE][0]
+    track = look.previous[consistency.TARGET_IN_BASE][0]
     assert track.IsNearlyEqualTo(X_BT @ turned, 1e-9)
-    assert len(previous[consistency.TARGET_ACCEPTED]) == 3
+    assert len(look.previous[consistency.TARGET_ACCEPTED]) == 3
     assert look(SLAB).reason.endswith("(re-confirming: 1 of 3 looks agree)")  # now the old one is 4 deg off
     # Off: the normal check alone.
-    config = ConsistencyConfig(peg_track_tolerance=0.0, target_reconfirmations=0)
-    previous = {}
+    look = _SlabLooks(ConsistencyConfig(peg_track_tolerance=0.0, target_reconfirmations=0))
     for _ in range(2):
         look(SLAB)
     for _ in range(5):
@@ -238,33 +243,26 @@ def test_a_young_slab_track_gives_way_to_a_rival_mode_beyond_the_turn_bound():
     confirmed from the first three looks and then refused the other mode, seen in 18 of the next 20,
     until the case aborted. A track of fewer than target_young_track_looks accepted looks is
     re-confirmed by three agreeing rival looks whatever their turn; the shift bound stays."""
-    config = ConsistencyConfig(peg_track_tolerance=0.0)
-    previous, stamp = {}, 0.0
-
-    def look(slab):
-        nonlocal previous, stamp
-        stamp += 0.3
-        checked, previous, _ = _check(_set(stamp, X_CO1_NOMINAL, slab), previous, config=config)
-        return checked.get(2)
+    look = _SlabLooks(ConsistencyConfig(peg_track_tolerance=0.0))
+    config = look.config
 
     for _ in range(3):
         look(SLAB)
-    assert len(previous[consistency.TARGET_ACCEPTED]) == 3 < config.target_young_track_looks
+    assert len(look.previous[consistency.TARGET_ACCEPTED]) == 3 < config.target_young_track_looks
     rival = RigidTransform(_R([7.0, 0.0, 0.0]), SLAB.translation() + [0.0, 0.0, 0.02])
     assert look(rival).reason.endswith("> 3 deg (re-confirming: 1 of 3 looks agree)")
     assert look(rival).reason.endswith("(re-confirming: 2 of 3 looks agree)")
     assert look(rival).valid
-    assert previous[consistency.TARGET_IN_BASE][0].IsNearlyEqualTo(X_BT @ rival, 1e-9)
+    assert look.previous[consistency.TARGET_IN_BASE][0].IsNearlyEqualTo(X_BT @ rival, 1e-9)
     # far off in position: never, young or not
-    previous, stamp = {}, 0.0
+    look = _SlabLooks(config)
     for _ in range(3):
         look(SLAB)
     far = RigidTransform(_R([7.0, 0.0, 0.0]), SLAB.translation() + [0.0, 0.0, 0.2])
     for _ in range(4):
         assert look(far).reason.endswith("> 150 mm")
     # off (0): a young track is bounded as a mature one
-    config = ConsistencyConfig(peg_track_tolerance=0.0, target_young_track_looks=0)
-    previous, stamp = {}, 0.0
+    look = _SlabLooks(ConsistencyConfig(peg_track_tolerance=0.0, target_young_track_looks=0))
     for _ in range(3):
         look(SLAB)
     for _ in range(4):

@@ -240,24 +240,14 @@ class PoseEstimatorPipeline:
         wide = prior_search(self.config.edges, prior, self.config.prior_search_px)
         return [self.config.edges] if wide is self.config.edges else [self.config.edges, wide]
 
-    def _range_start(self, obj_id, best, prior, rgb, K):
-        """The best start's (is_prior, edge result), or the best confirmed of the prior pose slid
-        farther along its viewing ray by each `config.range_start_offsets_mm` and refined there
-        (objects in `config.range_start`)."""
-        if OBJECT_NAMES.get(obj_id) not in self.config.range_start:
-            return best
+    def _range_starts(self, obj_id, prior) -> list:
+        """(R, t mm) starts of the prior pose slid farther along its viewing ray by each
+        `config.range_start_offsets_mm` (objects in `config.range_start`)."""
         R_p, t_p = prior.rotation().matrix(), 1000.0 * np.asarray(prior.translation())
         r_p = float(np.linalg.norm(t_p))
-        support = self._common_support(obj_id, best[1], rgb, K)
-        for offset in self.config.range_start_offsets_mm if r_p > 0 else ():
-            slid = refine_pose_with_edges(R_p, t_p * ((r_p + offset) / r_p), rgb, K, self._edges(obj_id),
-                                          self.config.edges)
-            if not slid.usable or not self._within_gate(slid, prior, obj_id):
-                continue
-            confirmed = self._common_support(obj_id, slid, rgb, K)
-            if confirmed > support:
-                best, support = (True, slid), confirmed
-        return best
+        if OBJECT_NAMES.get(obj_id) not in self.config.range_start or not r_p > 0:
+            return []
+        return [(R_p, t_p * ((r_p + offset) / r_p)) for offset in self.config.range_start_offsets_mm]
 
     def _common_support(self, obj_id, edge, rgb, K) -> float:
         """Edge-confirmed contour samples of a refined pose, scored alike whatever its start."""
@@ -327,6 +317,7 @@ class PoseEstimatorPipeline:
             if use_prior:
                 R_p, t_p = prior.rotation().matrix(), 1000.0 * prior.translation()
                 starts += [(True, R_p, t_p, edges) for edges in self._prior_edges(obj_id, prior)]
+                starts += [(True, R0, t0, self.config.edges) for R0, t0 in self._range_starts(obj_id, prior)]
             mask = MaskSampler.from_crop(mask_prob, crop, s)
             best, best_support = None, -1.0
             for is_prior, R0, t0, edges in starts:
@@ -345,8 +336,6 @@ class PoseEstimatorPipeline:
                              else edge.support * edge.matches)
                 if confirmed > best_support:
                     best, best_support = (is_prior, edge), confirmed
-            if best is not None and use_prior:
-                best = self._range_start(obj_id, best, prior, rgb, K)
             if best is None and pnp.R_CM is None:
                 return PoseEstimate(obj_id, None, 0.0, pnp.inliers, pnp.inlier_ratio,
                                     reason=f"{pnp.reason}; the prior pose is not confirmed by the image's edges",

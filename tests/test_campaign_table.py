@@ -78,6 +78,23 @@ def test_a_table_without_jitter_or_successes():
     assert json.loads(json.dumps(json_ready(table)))["mean"]["T3 X [mm]"] is None  # NaN: null, valid JSON
 
 
+def test_a_silent_failure_is_listed_with_what_the_truth_graded():
+    """A case that finished converged states no reason of its own: its failure row says what the
+    grading against the simulator's truth found, labelled as such; a stated reason is kept as it is."""
+    far = summary(5, lateral=1.2, success=False, hole_radial_clearance_mm=8.0, max_depth_error_mm=15.0,
+                  true_lateral_error_final_mm=1.1, true_depth_error_final_mm=-42.9)
+    wide = summary(6, lateral=8.3, success=False, hole_radial_clearance_mm=8.0,  # older summary: no max depth
+                   true_lateral_error_final_mm=8.3, true_depth_error_final_mm=-32.0)
+    _, table = campaign_table([summary(1), far, wide, ABORTED])
+    reasons = {f["case"]: f["reason"] for f in table["failures"]}
+    assert [f["outcome"] for f in table["failures"]] == ["silent_failure", "silent_failure", "safe_abort"]
+    assert reasons[5] == ("(none stated by the loop) graded from the truth: converged with the tip -42.9 mm "
+                          "in depth (allowed 15 mm)")
+    assert reasons[6] == ("(none stated by the loop) graded from the truth: converged with the tip 8.3 mm off "
+                          "the hole's axis (clearance 8.0 mm); tip -32.0 mm in depth (allowed 15 mm)")
+    assert reasons[3] == ABORTED["reason"]
+
+
 def test_column_value_reads_nested_keys_and_missing_ones_are_nan():
     row = summary(1)
     assert column_value(row, "table2_calibration.residual_mean_abs_mm", 2) == pytest.approx(0.3)

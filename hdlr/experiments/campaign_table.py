@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hdlr.experiments.outcomes import case_outcome
+from hdlr.experiments.outcomes import case_outcome, failure_reason
 
 # (label, summary key path, index): the summary's keys (hdlr.experiments.metrics).
 COLUMNS = [
@@ -125,7 +125,7 @@ def campaign_table(rows: list[dict], header: dict | None = None) -> tuple[str, d
     lines.append("| paper | " + " | ".join(_cell(PAPER_MEAN.get(label, math.nan)) for label in labels)
                  + " | | | 10/10 |")
     failure_rows = [{"case": r["case"], "outcome": r.get("outcome") or case_outcome(r), "phase": r.get("phase"),
-                     "reason": r.get("reason") or "", "unsafe": r.get("unsafe"),
+                     "reason": failure_reason(r), "unsafe": r.get("unsafe"),
                      "true_lateral_error_mm": column_value(r, "true_lateral_error_mm"),
                      **({"attempts": r["attempts"], "retried_after": r.get("retried_after")}
                         if r.get("attempts", 1) > 1 else {})} for r in failures]

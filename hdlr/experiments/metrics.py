@@ -167,6 +167,7 @@ def summarize(scenario: Scenario, pipeline: Pipeline, context, logs: RunLogs, wa
         "world_tolerance": world_tolerance_summary(scene, k),
         "hole_index": k,
         "hole_radial_clearance_mm": 1e3 * clearance,
+        "max_depth_error_mm": 1e3 * scenario.case.max_depth_error,
         "depth_offset_mm": 1e3 * depth_offset,
         "slab_p_WO2": list(scenario.scene.objects.p_WO2),
         "initial_joint_angles_deg": list(scenario.crane.initial_joint_angles_deg),

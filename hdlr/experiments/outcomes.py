@@ -4,6 +4,7 @@ silent failure, and the fault × outcome table of a campaign (docs/faults.md).""
 from __future__ import annotations
 
 from hdlr.scenario.faults import FAULT_NAMES
+from hdlr.scenario.task import CaseConfig
 
 OUTCOMES = ("recovered", "safe_abort", "unsafe", "silent_failure")
 # Faults that act on images alone: the oracle estimator (ground truth + noise) never looks.
@@ -33,6 +34,22 @@ def case_outcome(summary: dict) -> str:
                    or (summary.get("phase") == "done" and not summary.get("converged"))):
         return "safe_abort"
     return "silent_failure"
+
+
+def failure_reason(summary: dict) -> str:
+    """A failed case's reason for a table: the loop's own (`reason`), or, where it stated none (a
+    silent failure: it finished converged), what grading against the simulator's truth found,
+    labelled as such (summaries before `max_depth_error_mm` was recorded: the scenario default)."""
+    stated = str(summary.get("reason") or "").strip()
+    lateral, depth = summary.get("true_lateral_error_final_mm"), summary.get("true_depth_error_final_mm")
+    if stated or summary.get("phase") != "done" or lateral is None or depth is None:
+        return stated or "(none stated)"
+    clearance = summary.get("hole_radial_clearance_mm", float("inf"))
+    allowed = summary.get("max_depth_error_mm", 1e3 * CaseConfig().max_depth_error)
+    misses = ([f"tip {lateral:.1f} mm off the hole's axis (clearance {clearance:.1f} mm)"] if lateral >= clearance
+              else []) + ([f"tip {depth:+.1f} mm in depth (allowed {allowed:.0f} mm)"] if abs(depth) > allowed else [])
+    return "(none stated by the loop) graded from the truth: converged with the " + (
+        "; ".join(misses) or "tip outside the goal")
 
 
 def fault_counts(rows: list[dict]) -> dict:

@@ -65,6 +65,19 @@ def test_evaluate_no_rgb_refine_scores_raw_pnp(trained, tiny_dataset, tmp_path):
     assert all(metrics["objects"][name]["edge_refined"] == 0 for name in ("peg", "slab"))
 
 
+def test_evaluate_takes_the_detection_threshold(trained, tiny_dataset, tmp_path, capsys):
+    # A threshold no detection reaches leaves every object undetected (evaluate gives no priors).
+    out = tmp_path / "strict"
+    assert main(["evaluate", "--dataset", str(tiny_dataset), "--out", str(out), "--weights", str(trained),
+                 "--max-images", "1", "--detection-threshold", "0.999", "--threads", "1"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["detection_threshold"] == 0.999
+    assert all(metrics["objects"][name]["estimates"] == 0 for name in ("peg", "slab"))
+    assert main(["evaluate", "--dataset", str(tiny_dataset), "--out", str(tmp_path / "bad"), "--weights",
+                 str(trained), "--detection-threshold", "1.5"]) == 2
+    assert "--detection-threshold" in capsys.readouterr().err
+
+
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
     assert main(["train", "pose", "--dataset", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     assert "--object" in capsys.readouterr().err

@@ -30,6 +30,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--detection-candidates", type=int, default=None,
                         help="heatmap peaks tried per object while the pose is not verified "
                              "(default: EstimatorConfig.detection_candidates)")
+    parser.add_argument("--detection-threshold", type=float, default=None,
+                        help="the detector's score below which an object counts as not detected "
+                             "(default: EstimatorConfig.detection_threshold)")
     parser.add_argument("--weights", default=None, help="weights folder (default: the shipped hdlr/models/weights)")
     parser.add_argument("--max-images", type=int, default=None, help="evaluate only the first N images")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
@@ -50,6 +53,10 @@ def run(args) -> int:
     config.depth.method = args.depth_method
     if args.detection_candidates is not None:
         config.detection_candidates = max(1, args.detection_candidates)
+    if args.detection_threshold is not None:
+        if not 0.0 < args.detection_threshold < 1.0:
+            raise ValueError(f"--detection-threshold: a score in (0, 1), got {args.detection_threshold}")
+        config.detection_threshold = args.detection_threshold
     if args.auto_methods:
         methods = [m.strip() for m in args.auto_methods.split(",")]
         if len(methods) != 2:
@@ -66,6 +73,7 @@ def run(args) -> int:
              "dataset_seed": dataset_config.get("seed"), "weights": str(args.weights or WEIGHTS_DIR),
              "rgb_refine": config.rgb_refine, "depth_refine": args.depth_refine,
              "detection_candidates": config.detection_candidates,
+             "detection_threshold": config.detection_threshold,
              "depth_method": args.depth_method if args.depth_refine else None,
              "depth_auto_methods": dict(config.depth.auto_methods)
              if args.depth_refine and args.depth_method == "auto" else None,

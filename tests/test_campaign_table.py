@@ -88,11 +88,16 @@ def test_a_silent_failure_is_listed_with_what_the_truth_graded():
     _, table = campaign_table([summary(1), far, wide, ABORTED])
     reasons = {f["case"]: f["reason"] for f in table["failures"]}
     assert [f["outcome"] for f in table["failures"]] == ["silent_failure", "silent_failure", "safe_abort"]
-    assert reasons[5] == ("(none stated by the loop) graded from the truth: converged with the tip -42.9 mm "
+    assert reasons[5] == ("(none stated by the loop) graded from the truth: converged, the tip -42.9 mm "
                           "in depth (allowed 15 mm)")
-    assert reasons[6] == ("(none stated by the loop) graded from the truth: converged with the tip 8.3 mm off "
-                          "the hole's axis (clearance 8.0 mm); tip -32.0 mm in depth (allowed 15 mm)")
+    assert reasons[6] == ("(none stated by the loop) graded from the truth: converged, the tip 8.3 mm off "
+                          "the hole's axis (clearance 8.0 mm); the tip -32.0 mm in depth (allowed 15 mm)")
     assert reasons[3] == ABORTED["reason"]
+    # Inside the goal but unsafe: the unsafe events are what grading found.
+    touched = summary(7, success=False, unsafe=2, hole_radial_clearance_mm=8.0, max_depth_error_mm=15.0,
+                      true_lateral_error_final_mm=1.0, true_depth_error_final_mm=0.5)
+    assert campaign_table([touched])[1]["failures"][0]["reason"] == (
+        "(none stated by the loop) graded from the truth: converged, 2 unsafe event(s) from the geometry")
 
 
 def test_column_value_reads_nested_keys_and_missing_ones_are_nan():

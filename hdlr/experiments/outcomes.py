@@ -46,10 +46,16 @@ def failure_reason(summary: dict) -> str:
         return stated or "(none stated)"
     clearance = summary.get("hole_radial_clearance_mm", float("inf"))
     allowed = summary.get("max_depth_error_mm", 1e3 * CaseConfig().max_depth_error)
-    misses = ([f"tip {lateral:.1f} mm off the hole's axis (clearance {clearance:.1f} mm)"] if lateral >= clearance
-              else []) + ([f"tip {depth:+.1f} mm in depth (allowed {allowed:.0f} mm)"] if abs(depth) > allowed else [])
-    return "(none stated by the loop) graded from the truth: converged with the " + (
-        "; ".join(misses) or "tip outside the goal")
+    misses = []
+    if lateral >= clearance:
+        misses.append(f"the tip {lateral:.1f} mm off the hole's axis (clearance {clearance:.1f} mm)")
+    if abs(depth) > allowed:
+        misses.append(f"the tip {depth:+.1f} mm in depth (allowed {allowed:.0f} mm)")
+    if int(summary.get("unsafe", 0) or 0) > 0:
+        misses.append(f"{int(summary['unsafe'])} unsafe event(s) from the geometry")
+    if not misses:
+        return "(none stated)"
+    return "(none stated by the loop) graded from the truth: converged, " + "; ".join(misses)
 
 
 def fault_counts(rows: list[dict]) -> dict:

@@ -14,6 +14,9 @@ from pydrake.math import RigidTransform, RotationMatrix
 
 from hdlr.alignment import is_finite_pose
 from hdlr.kinematics import axis_offset, direction_angle, rotation_angle, so3_exp
+from hdlr.models.objects import SlabGeometry
+from hdlr.perception.pattern_aliases import alias_miss_mm, grid_pitches_mm
+_SLAB_PITCHES_MM = grid_pitches_mm(SlabGeometry().hole_centres_xy)
 
 
 # A scenario section, read by yaml_load_typed: its field types must stay real types here (no
@@ -91,6 +94,9 @@ class ConsistencyConfig:
     # in its orientation phase, "vision lost for 6 s". (Rerun with this: the track took the other
     # mode, the case calibrated and then aborted in position, its near views 9 deg from that track.)
     target_young_track_looks: int = 6
+    # ... and past max_target_shift where the looks lie one hole-grid pitch from the track (within this,
+    # m; 0: never). RGB-D test case 718:19: far looks confirmed the slab one 180 mm pitch sideways.
+    target_alias_tolerance: float = 0.03
     # The peg rides with the camera: its pose in C is constant. Once `peg_confirmations` consecutive
     # peg estimates (each passing the other checks) agree within peg_track_tolerance (m; deg between
     # their symmetry axes, the spin about which no image shows), the peg has a track: the robust mean
@@ -210,7 +216,9 @@ def reconfirm_target(X_BO2: RigidTransform, X_track: RigidTransform, why: str, c
                               X_track.rotation().matrix())
     young = track_looks is not None and track_looks < min(config.target_young_track_looks,
                                                           config.target_track_window)
-    if needed < 1 or shift > config.max_target_shift or (turn > config.target_reconfirm_turn_deg and not young):
+    far = shift > config.max_target_shift and not (1e3 * config.target_alias_tolerance >= alias_miss_mm(
+        1e3 * X_BO2.translation(), 1e3 * X_track.translation(), X_track.rotation().matrix(), _SLAB_PITCHES_MM))
+    if needed < 1 or far or (turn > config.target_reconfirm_turn_deg and not young):
         return why, None, ()
     count, kept, agreeing = _agreeing_run(X_BO2, candidates, needed, config)
     if count >= needed:
@@ -348,6 +356,7 @@ def check_estimates(estimates, previous: dict, X_BT: RigidTransform,
                 why, recandidates, slab_rerun = reconfirm_target(
                     X_BT @ X, track[0], why, previous.get(TARGET_RECANDIDATES, ()), config,
                     len(previous.get(TARGET_ACCEPTED, ())))
+                last = last if why else None  # re-confirmed: the old track's last look is no jump's reference
             elif track is not None:
                 recandidates = ()  # a look that agrees with the track
         if not why and last is not None and estimates.stamp - last[1] <= config.jump_max_age_s:

@@ -269,6 +269,37 @@ def test_a_young_slab_track_gives_way_to_a_rival_mode_beyond_the_turn_bound():
         assert look(rival).reason.endswith("confirmed slab's > 3 deg")
 
 
+def test_a_mature_slab_track_one_grid_pitch_from_agreeing_looks_gives_way_to_them():
+    """Seed 718, case 19 (RGB-D): the far first looks confirmed the slab one 180 mm pitch sideways
+    (the hole grid's alias) and 20 looks matured it; after the orientation command every look saw the
+    right slab and was refused (178 mm > 150 mm). Three agreeing looks one pitch (within 30 mm) from
+    the track re-confirm it, at once: the jump check does not measure them against the alias; looks
+    as far off but not along the grid never do, nor with the alias rule off."""
+    alias = RigidTransform(SLAB.rotation(), SLAB.translation() + [0.18, 0.0, -0.019])  # slab x = camera x
+    for config, along_grid in ((ConsistencyConfig(peg_track_tolerance=0.0), True),
+                               (ConsistencyConfig(peg_track_tolerance=0.0, target_alias_tolerance=0.0), False)):
+        look = _SlabLooks(config)
+        for _ in range(20):
+            look(alias)
+        assert look(alias).valid and len(look.previous[consistency.TARGET_ACCEPTED]) > 6
+        if along_grid:
+            assert look(SLAB).reason.endswith("181 mm in the base from the confirmed slab > 150 mm "
+                                              "(re-confirming: 1 of 3 looks agree)")
+            assert look(SLAB).reason.endswith("(re-confirming: 2 of 3 looks agree)")
+            assert look(SLAB).valid  # 0.9 s after the last alias look: no jump check against it
+            assert look.previous[consistency.TARGET_IN_BASE][0].IsNearlyEqualTo(X_BT @ SLAB, 1e-9)
+            assert look(alias).reason.endswith("(re-confirming: 1 of 3 looks agree)")  # and back only as well
+            diagonal = RigidTransform(SLAB.rotation(), SLAB.translation() + [0.127, 0.127, 0.0])  # 180 mm
+            look = _SlabLooks(config)
+            for _ in range(20):
+                look(SLAB)
+            for _ in range(4):
+                assert look(diagonal).reason.endswith("180 mm in the base from the confirmed slab > 150 mm")
+        else:
+            for _ in range(4):
+                assert look(SLAB).reason.endswith("> 150 mm")
+
+
 def test_check_estimates_without_kinematics_rejects_every_valid_estimate():
     estimates = EstimateSet(0.3, 0.6, "oracle", (
         ObjectEstimate(1, X_CO1_NOMINAL, 1.0, "", 0.3),

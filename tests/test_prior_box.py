@@ -204,3 +204,27 @@ def test_the_held_peg_is_also_refined_from_its_prior_slid_farther_along_its_ray(
     assert far.prior_gate_mm < 400.0
     found_far = truth.pipeline(far).estimate(image, None, K, prior)[PEG]
     assert found_far.ok and np.linalg.norm(1000.0 * found_far.X_CO.translation() - t) < 1.5
+
+
+def test_an_objects_own_detection_threshold_replaces_the_global_one(monkeypatch):
+    """`EstimatorConfig.object_thresholds`: a peak at 0.03 is no detection at the global 0.05, and is
+    one where the object's own threshold is lower (the loop lowers the slab's); other objects keep
+    the global one, and an unknown object's name is an error."""
+    R, t = _peg_pose()
+    image, _ = _render(PEG, R, t)
+    truth = _TruthNetworks({PEG: (R, t)})
+    v, u = np.nonzero(_render(PEG, R, t)[1])
+    box = (float(u.min()), float(v.min()), float(np.ptp(u) + 1), float(np.ptp(v) + 1))
+    _detections(monkeypatch, [Detection(PEG, box, 0.03)])
+
+    missed = truth.pipeline(EstimatorConfig(prior_box=[])).estimate(image, None, K, None)[PEG]
+    assert not missed.ok and "no detection (best score 0.03)" in missed.reason
+    found = truth.pipeline(EstimatorConfig(prior_box=[], object_thresholds={"peg": 0.02})).estimate(
+        image, None, K, None)[PEG]
+    assert found.ok and found.detection_score == pytest.approx(0.03)
+    assert np.linalg.norm(1000.0 * found.X_CO.translation() - t) < 1.5
+    slab_only = truth.pipeline(EstimatorConfig(prior_box=[], object_thresholds={"slab": 0.02}))
+    assert slab_only.detection_threshold(PEG) == 0.05 and slab_only.detection_threshold(2) == 0.02
+    assert not slab_only.estimate(image, None, K, None)[PEG].ok
+    with pytest.raises(ValueError, match="unknown objects"):
+        truth.pipeline(EstimatorConfig(object_thresholds={"hammer": 0.02}))

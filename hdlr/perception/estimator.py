@@ -46,6 +46,14 @@ class PoseEstimatorPipeline:
         self._icp_targets = {}
         self._edge_models = {}
         self._primitives_cache = None
+        unknown = set(self.config.object_thresholds) - set(OBJECT_NAMES.values())
+        if unknown:
+            raise ValueError(f"object_thresholds: unknown objects {sorted(unknown)}; "
+                             f"expected some of {sorted(OBJECT_NAMES.values())}")
+
+    def detection_threshold(self, obj_id: int) -> float:
+        """The detection score under which the object counts as not detected."""
+        return self.config.object_thresholds.get(OBJECT_NAMES[obj_id], self.config.detection_threshold)
 
     @classmethod
     def load(cls, weights_dir: Path, config: EstimatorConfig | None = None) -> "PoseEstimatorPipeline":
@@ -143,13 +151,13 @@ class PoseEstimatorPipeline:
             # float32 and no nan_to_num over the whole frame (~8 ms): depth refinement reads only the
             # masked pixels and a window around them, and treats non-finite or non-positive depth as missing.
             depth_mm = np.multiply(depth_m, 1000.0, dtype=np.float32)
-        results, maps, missed, thr = {}, {}, {}, self.config.detection_threshold
+        results, maps, missed = {}, {}, {}
         # Computed only where needed (it runs the pose network): {obj_id: Detection or None}.
         box_detection = functools.cache(
             lambda i: self._prior_detection(i, (priors or {}).get(i), K, working, s, rgb.shape))
         for obj_id in ids:
             det = detections.get(obj_id)
-            if det is None or det.score < thr:
+            if det is None or det.score < self.detection_threshold(obj_id):
                 score = 0.0 if det is None else det.score
                 missed[obj_id] = PoseEstimate(obj_id, None, 0.0, reason=f"no detection (best score {score:.2f})",
                                               detection_score=score,
@@ -168,7 +176,7 @@ class PoseEstimatorPipeline:
                                          depth_mm, rgb, others, prior)
             # Further peaks of the heatmap, then the prior's box (a grey pillar can outscore the peg).
             # A pose from the prior's box counts only where the image's edges confirm it.
-            alternatives = [d for d in candidates.get(obj_id, [])[1:] if d.score >= thr]
+            alternatives = [d for d in candidates.get(obj_id, [])[1:] if d.score >= self.detection_threshold(obj_id)]
             for det in alternatives + ([None] if obj_id not in missed else []):
                 if self._verified(best):
                     break

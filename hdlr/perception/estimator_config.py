@@ -23,6 +23,14 @@ class EstimatorConfig:
     # 0.45 for the peg); the first detector's were 0.19 / 0.70 on data/val720 and it used 0.1. Wrong
     # boxes that pass are left to PnP's inlier ratio and the consistency checks.
     detection_threshold: float = 0.05
+    # Per-object thresholds ("peg", "slab") that replace `detection_threshold` for that object. The
+    # loop lowers the slab's to 0.03: a fresh test campaign's slab (seed 718, cases 10 and 12), far,
+    # small and half hidden by the peg, peaked at ~0.03 / 0.043 on its right place, and with no
+    # prior yet its first looks found nothing. A wrong slab box that passes is still no estimate
+    # unless the edges confirm its pose (`require_verified`); the peg keeps 0.05, since it has the
+    # prior's box to stand in (`prior_box`) and its unconfirmed poses are kept. Measured:
+    # benchmarks/results/slab_detection_threshold/README.md.
+    object_thresholds: dict[str, float] = field(default_factory=dict)
     # The detector forwards its best box per object (as the paper does); when the pose from it is not
     # confirmed by the image (edge support below `min_verification`, or no pose), up to this many
     # further peaks of the object's heatmap are tried and the best-scoring verified pose is kept (a

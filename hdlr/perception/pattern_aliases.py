@@ -34,6 +34,13 @@ def grid_pitches_mm(centres_xy_m) -> list[tuple[float, float, float]]:
     return shifts
 
 
+def alias_miss_mm(p_mm, p_track_mm, R_track, shifts_mm) -> float:
+    """How far (mm) a position lies from the nearest grid alias of a pose (its position `p_track_mm`
+    shifted by one of `shifts_mm` along its own axes `R_track`); inf without shifts."""
+    d = np.asarray(R_track, dtype=np.float64).T @ (np.asarray(p_mm, float) - np.asarray(p_track_mm, float))
+    return min((float(np.linalg.norm(d - np.asarray(s, float))) for s in shifts_mm), default=float("inf"))
+
+
 def confirmed(edge) -> float:
     """Contour samples of a refined pose confirmed on image edges (the pipeline's comparison:
     support times matches, so that a tiny partly matching contour never beats a whole outline);

@@ -62,10 +62,13 @@ class PerceptionConfig:
     # edge refinement and, on by default in the loop, refinement with the depth image.
     # In the loop, also: the slab's hole-grid aliases are resolved on the edges and a pose the edge
     # refinement cannot confirm is no slab estimate (measured on development looks under realistic
-    # sensing: docs/sensing.md, "What realistic sensing broke").
+    # sensing: docs/sensing.md, "What realistic sensing broke"); and the slab is detected from a
+    # score of 0.03 with up to 12 peaks tried (a far, half-hidden slab of a fresh test campaign peaked
+    # at ~0.03 and its first looks found nothing: EstimatorConfig.object_thresholds).
     network: EstimatorConfig = dataclasses.field(
         default_factory=lambda: EstimatorConfig(depth_refine=True, resolve_aliases=True, require_verified=["slab"],
-                                        prior_only=True))
+                                        prior_only=True, object_thresholds={"slab": 0.03},
+                                        detection_candidates=12))
     # Estimates scored below this are published as "no estimate". The networks' score is the
     # detection confidence times the pose's verification (the fraction of the model contour found
     # on image edges, or the PnP inlier ratio when the edge refinement did not apply): the peg, a

@@ -16,8 +16,8 @@ from hdlr.alignment import is_finite_pose
 from hdlr.kinematics import axis_offset, direction_angle, rotation_angle, so3_exp
 from hdlr.models.objects import SlabGeometry
 from hdlr.perception.pattern_aliases import alias_miss_mm, grid_pitches_mm
-_SLAB_PITCHES_MM = grid_pitches_mm(SlabGeometry().hole_centres_xy)
 
+_SLAB_PITCHES_MM = grid_pitches_mm(SlabGeometry().hole_centres_xy)  # the hole grid's aliases of a slab pose
 
 # A scenario section, read by yaml_load_typed: its field types must stay real types here (no
 # `from __future__ import annotations` in this module).

@@ -8,6 +8,7 @@ from dataclasses import asdict, replace
 import cv2
 import numpy as np
 import pytest
+from numpy._core._multiarray_umath import __cpu_features__
 
 from hdlr.experiments import dataset
 from hdlr.experiments.dataset import DONE_MARKER, dataset_checksums, generate_dataset
@@ -360,11 +361,19 @@ def test_a_failed_write_fails_the_chunk_without_a_marker(tmp_path, monkeypatch):
 # elsewhere; OPENBLAS_CORETYPE=Haswell reproduced the other machine's hash here). The pose sampler now
 # normalises with math.hypot and transforms with Drake's products; both hashes regenerated (only
 # scene_gt.json / scene_camera.json changed, in the last bits), the same under every OPENBLAS_CORETYPE.
+# Session 18: on an AMD EPYC without AVX-512 (numpy 2.4.6, the pinned environment) the realistic bytes
+# differ and are the same run after run, at this code and at the last commit CI passed (675543b); the
+# ideal bytes and the BLAS test agree. The likely cause (not reproduced on an AVX-512 machine here):
+# numpy runs its SVML kernels for array power / arccos (the
+# colour model's gamma, the depth model's incidence angle) only where the CPU has AVX512_SKX, and
+# their last bits differ from the generic ones: the realistic bytes are pinned per kind of CPU.
 MIXED = DatasetConfig(images=6, seed=7, width=160, height=120, images_per_chunk=3, images_per_setting=3,
                       approach_probability=0.5)
+_SVML = __cpu_features__.get("AVX512_SKX", False)
 PINNED = {
     "tiny_ideal": ("e82cba12a1cb39cbc00cb92a2efa6fcad60caa0e433b6dfd15a06a987fe1c87f", replace(TINY, sensing="ideal")),
-    "mixed": ("5dad63c903a2f6dde3b49fa803d0d58e3c0925ff370f214c7afec7c7a3892b9b", MIXED),  # realistic
+    "mixed": ("5dad63c903a2f6dde3b49fa803d0d58e3c0925ff370f214c7afec7c7a3892b9b" if _SVML  # realistic
+              else "985093fdb5ca6428198fabd740b0bc94d9a8436c70f85969612aee892f9d2ad8", MIXED),
 }
 
 

@@ -364,9 +364,9 @@ def test_a_failed_write_fails_the_chunk_without_a_marker(tmp_path, monkeypatch):
 # Session 18: on an AMD EPYC without AVX-512 (numpy 2.4.6, the pinned environment) the realistic bytes
 # differ and are the same run after run, at this code and at the last commit CI passed (675543b); the
 # ideal bytes and the BLAS test agree. The likely cause (not reproduced on an AVX-512 machine here):
-# numpy runs its SVML kernels for array power / arccos (the
-# colour model's gamma, the depth model's incidence angle) only where the CPU has AVX512_SKX, and
-# their last bits differ from the generic ones: the realistic bytes are pinned per kind of CPU.
+# kernels dispatched only where the CPU has AVX512_SKX — numpy's SVML array power / arccos (the colour
+# model's gamma, the depth model's incidence angle) or OpenCV's AVX-512 paths — whose last bits differ
+# from the generic ones. The realistic bytes are pinned per kind of CPU.
 MIXED = DatasetConfig(images=6, seed=7, width=160, height=120, images_per_chunk=3, images_per_setting=3,
                       approach_probability=0.5)
 _SVML = __cpu_features__.get("AVX512_SKX", False)

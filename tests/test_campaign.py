@@ -283,3 +283,8 @@ def test_the_campaign_header_names_sensing_mode_seed_role_and_commits():
     header = campaign_header(base, rows, 1)
     assert header["sensing"] == "harsh" and header["seed_role"] == "development"
     assert header["code"] == {"commit": None, "hdlr_modified": None, "mixed": ["a", "b"]}
+    from hdlr.experiments.campaign_table import _commit_cell
+
+    cell = _commit_cell({"header": {"code": {"commit": None, "hdlr_modified": None,
+                                             "mixed": ["6ca0a3e5e48a", "af96020bf401"]}}, "code_changed_since": None})
+    assert cell.startswith("6ca0a3e + af96020")  # the side-by-side table names both commits

@@ -296,6 +296,8 @@ def ablation_table(folders, names=None) -> tuple[str, dict]:
 
 def _commit_cell(campaign: dict) -> str:
     code = campaign["header"].get("code") or {}
+    if code.get("mixed"):  # resumed after a commit: every commit its rows ran at
+        return " + ".join(commit[:7] for commit in code["mixed"]) + " (rows apart: cases.json)"
     if not code.get("commit"):
         return "?"
     text = code["commit"][:7] + (" +modified hdlr/" if code.get("hdlr_modified") else "")

@@ -227,3 +227,28 @@ def incidence_cosine(z, fx, fy, cx, cy):
             n_z = np.float32(1.0) + x * g_u + y * g_v
             out[i, j] = np.float32(1.0) / math.sqrt((g_u * g_u + g_v * g_v + n_z * n_z) * (x * x + y * y + 1))
     return out
+
+
+@njit(cache=True)
+def partner_bounds(uv, normals, spacing_px, angle_cos):
+    """The twin of `hdlr.perception.edge_refinement.partner_bounds` (tests/test_edge_refinement.py
+    checks they agree): per sample, half the distance along its normal to the nearest sample of a
+    parallel model edge crossing its normal line, below (lo <= 0) and above (hi >= 0)."""
+    m = uv.shape[0]
+    lo = np.full(m, -np.inf)
+    hi = np.full(m, np.inf)
+    half_spacing = 0.5 * spacing_px
+    for i in range(m):
+        nx, ny = normals[i, 0], normals[i, 1]
+        for j in range(m):
+            if j == i or abs(nx * normals[j, 0] + ny * normals[j, 1]) < angle_cos:
+                continue
+            dx, dy = uv[j, 0] - uv[i, 0], uv[j, 1] - uv[i, 1]
+            along = nx * dx + ny * dy
+            if abs(-ny * dx + nx * dy) > half_spacing or abs(along) <= 0.25:
+                continue
+            if along > 0:
+                hi[i] = min(hi[i], 0.5 * along)
+            else:
+                lo[i] = max(lo[i], 0.5 * along)
+    return lo, hi

@@ -1,15 +1,19 @@
 """Edge refinement pulls a perturbed pose back onto a rendering's contours, keeps the pose where the
 image has nothing to offer, and is switched by the estimator's `rgb_refine` flag."""
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
 
+from hdlr import _kernels
 from hdlr.models.objects import BOP_MODELS_DIR
 from hdlr.perception.bop import load_ply
 from hdlr.perception.edge_depth import EdgeDepthConfig
 from hdlr.perception.edge_models import object_edges
-from hdlr.perception.edge_refinement import MaskSampler, refine_pose_with_edges
+from hdlr.perception.edge_refinement import MaskSampler, partner_bounds, refine_pose_with_edges
+from hdlr.perception.pose_tracker import PoseTrackerConfig
 from hdlr.perception.surface_codes import ModelRaycaster
 
 K = np.array([[640.0, 0, 639.5], [0, 640.0, 359.5], [0, 0, 1]])
@@ -293,3 +297,52 @@ def test_the_joint_edge_and_depth_refinement_runs_before_the_guard():
     seen = pipeline._estimate_object(obj_id, det, crop, mask_prob, code_prob, K, 1.0, K, depth, image, [])
     assert seen.edge_refined and "+edges+edge-depth" in seen.source, seen.source
     assert np.linalg.norm(seen.X_CO.translation() * 1000.0 - t) < 4.0
+
+
+def test_a_side_face_seen_nearly_edge_on_does_not_pull_its_front_edge_onto_its_back_edge():
+    # The slab far off-axis (the bench_tracker sweep's frame 185): its right side face projects
+    # about 1.7 px wide, a dark strip between the darker-green front face and a bright wall. Every
+    # sample searching the full range, the front crease's samples take the strip's strong outer edge
+    # (1.7 px away): from the true pose the refinement slid 1.0 mm and 0.5 deg off. Each sample's
+    # search stopping halfway to the next model edge keeps the true pose.
+    R, _ = cv2.Rodrigues(np.array([0.3023, 0.0662, 0.1466]))
+    t = np.array([-243.6, -382.5, 1114.7])
+    caster, v = _caster(2)
+    u, w = np.meshgrid(np.arange(W), np.arange(H))
+    pixels = np.stack([u.ravel(), w.ravel()], axis=1).astype(float)
+    hit, p = caster.cast(pixels, K, R, t)
+    shade = np.where(p[:, 2] < 0.01, 60.0, 15.0)  # front face, side and hole walls
+    image = np.full(H * W, 170.0, np.float32)  # the wall behind, also seen through the holes
+    image[hit] = shade[hit]
+    image = np.repeat(image.reshape(H, W).astype(np.uint8)[..., None], 3, axis=2)
+    config = PoseTrackerConfig().edges
+    off = refine_pose_with_edges(R, t, image, K, object_edges(2), replace(config, partner_bounds=False))
+    kept = refine_pose_with_edges(R, t, image, K, object_edges(2), config)
+    assert np.linalg.norm(off.t_CM_mm - t) > 0.6 or _angle(2, off.R_CM, R) > 0.3  # the failure shown
+    assert np.linalg.norm(kept.t_CM_mm - t) < 0.3, kept.t_CM_mm - t
+    assert _angle(2, kept.R_CM, R) < 0.1
+
+
+def test_partner_bounds_stop_halfway_to_a_parallel_edge_and_ignore_the_edges_own_samples():
+    # Two parallel horizontal edges 3 px apart (normals +y), samples every 4 px, and one crossing edge.
+    top = np.stack([np.arange(0.0, 40.0, 4.0), np.full(10, 10.0)], axis=1)
+    bottom = top + [1.0, 3.0]
+    crossing = np.array([[20.0, 11.5]])
+    uv = np.concatenate([top, bottom, crossing])
+    normals = np.concatenate([np.tile([0.0, 1.0], (20, 1)), [[1.0, 0.0]]])
+    lo, hi = partner_bounds(uv, normals, spacing_px=4.0, angle_cos=0.8)
+    assert np.allclose(hi[:10], 1.5) and np.all(np.isinf(lo[:10]))  # the top edge: halfway down
+    assert np.allclose(lo[10:20], -1.5) and np.all(np.isinf(hi[10:20]))
+    assert np.isinf(lo[20]) and np.isinf(hi[20])  # no parallel edge on its normal line
+
+
+def test_partner_bounds_twins_agree():
+    rng = np.random.default_rng(3)
+    uv = rng.uniform(0, 60, (120, 2))
+    normals = rng.normal(size=(120, 2))
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    for spacing in (2.0, 4.0, 8.0):
+        numpy_twin = partner_bounds(uv, normals, spacing, 0.8)
+        compiled = _kernels.partner_bounds(uv, normals, spacing, 0.8)
+        assert np.array_equal(numpy_twin[0], compiled[0]) and np.array_equal(numpy_twin[1], compiled[1])
+        assert np.isfinite(numpy_twin[1]).any()  # some partners found

@@ -33,6 +33,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--detection-threshold", type=float, default=None,
                         help="the detector's score below which an object counts as not detected "
                              "(default: EstimatorConfig.detection_threshold)")
+    parser.add_argument("--partner-bounds", action="store_true",
+                        help="stop each edge sample's search halfway to the next model edge "
+                             "(EdgeRefinementConfig.partner_bounds; off in the estimator by default)")
     parser.add_argument("--weights", default=None, help="weights folder (default: the shipped hdlr/models/weights)")
     parser.add_argument("--max-images", type=int, default=None, help="evaluate only the first N images")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
@@ -50,6 +53,8 @@ def run(args) -> int:
     config = EstimatorConfig(depth_refine=args.depth_refine, threads=args.threads)
     if args.rgb_refine is not None:
         config.rgb_refine = args.rgb_refine
+    if args.partner_bounds:
+        config.edges.partner_bounds = True
     config.depth.method = args.depth_method
     if args.detection_candidates is not None:
         config.detection_candidates = max(1, args.detection_candidates)
@@ -72,6 +77,7 @@ def run(args) -> int:
              "sensing": sensing_of(dataset_config), "mode": pose_mode(config),
              "dataset_seed": dataset_config.get("seed"), "weights": str(args.weights or WEIGHTS_DIR),
              "rgb_refine": config.rgb_refine, "depth_refine": args.depth_refine,
+             "partner_bounds": config.edges.partner_bounds,
              "detection_candidates": config.detection_candidates,
              "detection_threshold": config.detection_threshold,
              "depth_method": args.depth_method if args.depth_refine else None,

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from hdlr import _kernels
 from hdlr.kinematics import rotation_angle
 from hdlr.perception.edge_models import ObjectEdges, image_directions, project_points
 
@@ -69,6 +70,13 @@ class EdgeRefinementConfig:
     # Mask tests: the face side is probed this far (px, at least one mask cell) from the edge.
     mask_offset_px: float = 3.0
     mask_threshold: float = 0.5
+    # Each sample's search stops halfway to the next visible model edge along its normal (a parallel
+    # edge within `partner_angle_cos`), so that two model edges a few pixels apart (a slab side face
+    # seen nearly edge-on: its front crease and its back silhouette) do not both take the stronger
+    # image edge (docs/perception.md, "Partner bounds"). On in the pose tracker; off in the
+    # estimator until the loop's campaigns are rerun with it (`hdlr evaluate --partner-bounds`).
+    partner_bounds: bool = False
+    partner_angle_cos: float = 0.8
 
     def search_ranges(self) -> list:
         return [max(self.min_search_px, self.search_px / 2 ** k) for k in range(max(1, self.levels))]
@@ -145,8 +153,32 @@ class _Gradient:
         return gx.reshape(*shape, -1), gy.reshape(*shape, -1)
 
 
-def _search(grad: _Gradient, uv, normals, search_px, config):
-    """(offset along the normal (M,), found (M,) bool) of the best edge within +-search_px."""
+def partner_bounds(uv, normals, spacing_px: float, angle_cos: float):
+    """(lo (M,) <= 0, hi (M,) >= 0): how far each sample may search along its normal before it is
+    nearer another model edge than its own: half the distance, along the normal, to the nearest
+    sample of a parallel edge that crosses the normal line (within half the sample spacing of it);
+    -inf / inf where there is none. Samples of the same edge lie about a spacing apart along it.
+    The refinement runs its compiled twin, hdlr._kernels.partner_bounds."""
+    M = len(uv)
+    lo, hi = np.full(M, -np.inf), np.full(M, np.inf)
+    if M < 2:
+        return lo, hi
+    dx = uv[None, :, 0] - uv[:, None, 0]  # [i, j]: uv_j - uv_i
+    dy = uv[None, :, 1] - uv[:, None, 1]
+    nx, ny = normals[:, 0:1], normals[:, 1:2]
+    along = nx * dx + ny * dy
+    across = np.abs(-ny * dx + nx * dy)
+    parallel = np.abs(nx * normals[None, :, 0] + ny * normals[None, :, 1]) >= angle_cos
+    partner = parallel & (across <= 0.5 * spacing_px) & (np.abs(along) > 0.25)
+    np.fill_diagonal(partner, False)
+    hi = np.min(np.where(partner & (along > 0), 0.5 * along, np.inf), axis=1)
+    lo = np.max(np.where(partner & (along < 0), 0.5 * along, -np.inf), axis=1)
+    return lo, hi
+
+
+def _search(grad: _Gradient, uv, normals, search_px, config, bounds=None):
+    """(offset along the normal (M,), found (M,) bool) of the best edge within +-search_px (and
+    within `bounds` = (lo, hi) per sample, from `partner_bounds`)."""
     N = int(np.ceil(search_px))
     k = np.arange(-N, N + 1, dtype=np.float64)
     q = uv[:, None, :] + k[None, :, None] * normals[:, None, :]
@@ -158,6 +190,8 @@ def _search(grad: _Gradient, uv, normals, search_px, config):
     good[:, 1:-1] &= (s[:, 1:-1] >= s[:, :-2]) & (s[:, 1:-1] >= s[:, 2:])
     good[:, 0] = good[:, -1] = False
     good &= np.abs(k)[None, :] <= search_px
+    if bounds is not None:
+        good &= (k[None, :] >= bounds[0][:, None]) & (k[None, :] <= bounds[1][:, None])
     score = np.where(good, s * np.exp(-0.5 * (k / (config.distance_sigma * max(search_px, 1e-6))) ** 2)[None, :], -1.0)
     best = np.argmax(score, axis=1)
     rows = np.arange(len(uv))
@@ -182,6 +216,7 @@ class _Problem:
         self.image = image
         self.grad = None
         self.prepared = None
+        self.spacing_px = config.sample_step_px
 
     def visible(self, R, t):
         """(P_M, uv, normals) of the samples that can be matched at pose (R, t)."""
@@ -190,7 +225,8 @@ class _Problem:
             self.prepared = self.edges.prepare(R, t, self.K, step)
             count = len(self.edges.samples(self.prepared, R, t)[0])
             if count > self.config.max_samples:
-                self.prepared = self.edges.prepare(R, t, self.K, step * count / self.config.max_samples)
+                self.spacing_px = step * count / self.config.max_samples
+                self.prepared = self.edges.prepare(R, t, self.K, self.spacing_px)
         P, T, D = self.edges.samples(self.prepared, R, t)
         if len(P) == 0:
             return P, np.zeros((0, 2)), np.zeros((0, 2))
@@ -213,6 +249,14 @@ class _Problem:
             keep &= covered <= cfg.mask_threshold
         return P[keep], uv[keep], normals[keep]
 
+    def bounds(self, uv, normals):
+        """The samples' search bounds (partner_bounds), or None when the config turns them off."""
+        if not self.config.partner_bounds:
+            return None
+        return _kernels.partner_bounds(np.ascontiguousarray(uv, dtype=np.float64),
+                                       np.ascontiguousarray(normals, dtype=np.float64),
+                                       float(self.spacing_px), float(self.config.partner_angle_cos))
+
     def window(self, uv, pad):
         lo = np.floor(uv.min(axis=0) - pad).astype(int)
         hi = np.ceil(uv.max(axis=0) + pad).astype(int) + 1
@@ -225,7 +269,8 @@ class _Problem:
         P, uv, normals = self.visible(R, t)
         if len(P) == 0:
             return 0.0, 0
-        offset, found = _search(self.grad, uv, normals, self.config.min_search_px, self.config)
+        offset, found = _search(self.grad, uv, normals, self.config.min_search_px, self.config,
+                                self.bounds(uv, normals))
         return float(np.mean(found & (np.abs(offset) <= self.config.support_px))), len(P)
 
 
@@ -273,7 +318,7 @@ def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: 
             P, uv, normals = problem.visible(R, t)
             if len(P) < config.min_matches:
                 return keep(f"too few visible contour samples ({len(P)})", support_before=support0)
-            offset, found = _search(problem.grad, uv, normals, search_px, config)
+            offset, found = _search(problem.grad, uv, normals, search_px, config, problem.bounds(uv, normals))
             matches = int(found.sum())
             if matches < max(config.min_matches, config.min_match_fraction * len(P)):
                 return keep(f"too few edge matches ({matches} of {len(P)})", matches=matches, support_before=support0)

@@ -81,6 +81,24 @@ def camera_images(poses, sensing: str, seed: int):
     return images, K_used
 
 
+def calibrated_reference(R, t_mm, vertices_mm, K_true, distortion_true, K_calibrated, distortion_calibrated):
+    """The pose (R, t mm) a perfect estimator in the *calibrated* camera reports for the true pose (R,
+    t_mm): the model's vertices imaged by the true lens, their pixels undistorted with the calibrated
+    intrinsics (as the consumers undistort the image), and the pose fitted to them (PnP from the
+    truth). Its offset from the truth is what the calibration residual alone costs; the tracker's
+    error against it is the tracker's own. Evaluation only (it reads the truth)."""
+    from hdlr.perception.sensor_lens import distort_pixels, undistort_pixels
+
+    X = vertices_mm @ R.T + t_mm
+    pinhole = (X @ K_true.T)[:, :2] / X[:, 2:3]
+    seen = undistort_pixels(distort_pixels(pinhole, K_true, distortion_true), K_calibrated,
+                            distortion_calibrated, K_calibrated)
+    rvec, tvec = cv2.Rodrigues(R)[0], t_mm.reshape(3, 1).astype(np.float64)
+    ok, rvec, tvec = cv2.solvePnP(vertices_mm.astype(np.float64), seen.astype(np.float64), K_calibrated, None,
+                                  rvec, tvec, useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+    return cv2.Rodrigues(rvec)[0], tvec.reshape(3)
+
+
 PATH_MM = ((np.array([50.0, 0.0, 0.0]), 2.0), (np.array([0.0, 200.0, 0.0]), 4.0), (np.zeros(3), 0.5),
            (np.array([120.0, -60.0, 150.0]), 5.0))  # camera-frame displacement, duration (s)
 
@@ -141,7 +159,7 @@ def vtk_sequence(sensing: str, seed: int):
         scene = make_render_scene(config, render_camera(camera, model.render_size, model.K_render), generator,
                                   folder, "bench", bare_object_meshes(folder))
         X_WD = [sample_distractor_pose(generator, X_WC0, X_WO2) for _ in scene.distractor_bodies]
-        poses, images = [], []
+        poses, images, references = [], [], []
         for k, (offset, velocity) in enumerate(zip(offsets, velocities)):
             X_WC = X_WC0 @ RigidTransform(offset / 1000.0)
             phase = 2 * math.pi * k / FPS  # 1 Hz sway of the held peg
@@ -153,9 +171,11 @@ def vtk_sequence(sensing: str, seed: int):
             images.append(remap_undistorted(color, maps))
             X_CO2 = X_WC.inverse() @ X_WO2
             poses.append({i: (X.rotation().matrix(), 1000.0 * X.translation()) for i, X in ((1, X_CO1k), (2, X_CO2))})
+            references.append({i: calibrated_reference(R, t, 1000.0 * vertices[i], K_true, model.distortion, K_used,
+                                                       distortion) for i, (R, t) in poses[-1].items()})
     note = (f"slab at {1000 * X_C0O2.translation()[2]:.0f} mm, peg at {1000 * X_CO1.translation()[2]:.0f} mm "
             "from the camera at the start")
-    return poses, images, K_used, note
+    return poses, images, K_used, note, references
 
 
 def errors(obj_id, R, t, truth):
@@ -182,7 +202,7 @@ def main():
     cv2.setNumThreads(1)
     started = time.perf_counter()
     if args.scene == "vtk":
-        poses, images, K_used, start_note = vtk_sequence(args.sensing, args.seed)
+        poses, images, K_used, start_note, references = vtk_sequence(args.sensing, args.seed)
         args.frames = len(images)
         renderer = "Drake RenderEngineVtk, the dataset's room and a training-family appearance"
         motion = ("calibration path (50 mm in x in 2 s, 200 mm in y in 4 s, quintic), 0.5 s rest, approach "
@@ -191,6 +211,7 @@ def main():
     else:
         poses = sequence(args.frames)
         images, K_used = camera_images(poses, args.sensing, args.seed)
+        references = None
         renderer = "flat-shaded ray cast of the BOP meshes (tests/flat_render.py)"
         motion = ("camera sweep 60 mm/s lateral, 9 mm/s vertical, 1.5 deg/s yaw before the slab at 0.9 m; "
                   "peg held at 0.46 m, swaying 1.5 mm / 0.3 deg at 1 Hz")
@@ -209,6 +230,11 @@ def main():
             e_mm, e_deg = errors(i, tracks[i].R_published, tracks[i].t_published_mm, poses[k][i])
             row[name] = {"error_mm": round(e_mm, 3), "error_deg": round(e_deg, 3), "status": tracks[i].status,
                          "confidence": round(tracks[i].confidence, 3)}
+            if references is not None:  # against the calibrated camera's view of the truth, and its offset
+                r_mm, r_deg = errors(i, tracks[i].R_published, tracks[i].t_published_mm, references[k][i])
+                o_mm, o_deg = errors(i, *references[k][i], poses[k][i])
+                row[name].update(reference_error_mm=round(r_mm, 3), reference_error_deg=round(r_deg, 3),
+                                 reference_offset_mm=round(o_mm, 3), reference_offset_deg=round(o_deg, 3))
         rows.append(row)
     settled = rows[args.settle_frames:]
     per_object = {}
@@ -217,6 +243,13 @@ def main():
         per_object[name] = {"median_error_mm": float(np.median(e[:, 0])), "median_error_deg": float(np.median(e[:, 1])),
                             "max_error_mm": float(e[:, 0].max()), "max_error_deg": float(e[:, 1].max()),
                             "frames_tracking": sum(r[name]["status"] == "tracking" for r in rows)}
+        if references is not None:
+            f = np.array([[r[name][key] for key in ("reference_error_mm", "reference_error_deg",
+                                                    "reference_offset_mm", "reference_offset_deg")] for r in settled])
+            per_object[name].update(median_reference_error_mm=float(np.median(f[:, 0])),
+                                    median_reference_error_deg=float(np.median(f[:, 1])),
+                                    median_reference_offset_mm=float(np.median(f[:, 2])),
+                                    median_reference_offset_deg=float(np.median(f[:, 3])))
     both = np.array([[r[n]["error_mm"], r[n]["error_deg"]] for r in settled for n in ("peg", "slab")])
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                             text=True).stdout.strip()
@@ -225,6 +258,13 @@ def main():
         "median_error_mm": float(np.median(both[:, 0])),
         "median_error_deg": float(np.median(both[:, 1])),
         "objects": per_object,
+        "calibrated_reference": None if references is None else {
+            **{f"median_{what}_{unit}": float(np.median([r[n][f"reference_{what}_{unit}"] for r in settled
+                                                         for n in ("peg", "slab")]))
+               for what in ("error", "offset") for unit in ("mm", "deg")},
+            "note": "the tracker against the pose a perfect estimator reports in the calibrated camera (the true "
+                    "lens's pixels undistorted with the calibrated intrinsics, PnP); offset: that pose against the "
+                    "truth, what the calibration residual alone costs. Evaluation only."},
         "rate_note": "both objects per frame, one thread, median frame time; measured under nice -n 19 on a "
                      "machine with two cores busy: a lower bound",
         "frame_time_ms": {"median": 1000 * float(np.median(per_frame)),
@@ -249,6 +289,10 @@ def main():
         print(f"  {name}: median {o['median_error_mm']:.3f} mm / {o['median_error_deg']:.3f} deg, max "
               f"{o['max_error_mm']:.3f} mm / {o['max_error_deg']:.3f} deg, "
               f"tracking {o['frames_tracking']}/{args.frames}")
+    if result["calibrated_reference"] is not None:
+        ref = result["calibrated_reference"]
+        print(f"  against the calibrated camera's view of the truth: median {ref['median_error_mm']:.3f} mm / "
+              f"{ref['median_error_deg']:.3f} deg (that view {ref['median_offset_mm']:.3f} mm from the truth)")
     print(f"wrote {out}")
 
 

@@ -77,6 +77,10 @@ class EdgeRefinementConfig:
     # estimator until the loop's campaigns are rerun with it (`hdlr evaluate --partner-bounds`).
     partner_bounds: bool = False
     partner_angle_cos: float = 0.8
+    # ... at the levels searching at most this far (px): the coarser levels keep their full range, so
+    # a pose off by more than half a side face's width can still come back (bounded from the first
+    # level on, a tracked slab slid into a wrong basin 1.2 deg off near the end of the sweep).
+    partner_bounds_search_px: float = 4.0
 
     def search_ranges(self) -> list:
         return [max(self.min_search_px, self.search_px / 2 ** k) for k in range(max(1, self.levels))]
@@ -249,9 +253,10 @@ class _Problem:
             keep &= covered <= cfg.mask_threshold
         return P[keep], uv[keep], normals[keep]
 
-    def bounds(self, uv, normals):
-        """The samples' search bounds (partner_bounds), or None when the config turns them off."""
-        if not self.config.partner_bounds:
+    def bounds(self, uv, normals, search_px):
+        """The samples' search bounds (partner_bounds) for a search of search_px, or None: the config
+        turns them off, or the level searches wider than `partner_bounds_search_px`."""
+        if not self.config.partner_bounds or search_px > self.config.partner_bounds_search_px:
             return None
         return _kernels.partner_bounds(np.ascontiguousarray(uv, dtype=np.float64),
                                        np.ascontiguousarray(normals, dtype=np.float64),
@@ -270,7 +275,7 @@ class _Problem:
         if len(P) == 0:
             return 0.0, 0
         offset, found = _search(self.grad, uv, normals, self.config.min_search_px, self.config,
-                                self.bounds(uv, normals))
+                                self.bounds(uv, normals, self.config.min_search_px))
         return float(np.mean(found & (np.abs(offset) <= self.config.support_px))), len(P)
 
 
@@ -318,7 +323,8 @@ def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: 
             P, uv, normals = problem.visible(R, t)
             if len(P) < config.min_matches:
                 return keep(f"too few visible contour samples ({len(P)})", support_before=support0)
-            offset, found = _search(problem.grad, uv, normals, search_px, config, problem.bounds(uv, normals))
+            offset, found = _search(problem.grad, uv, normals, search_px, config,
+                                    problem.bounds(uv, normals, search_px))
             matches = int(found.sum())
             if matches < max(config.min_matches, config.min_match_fraction * len(P)):
                 return keep(f"too few edge matches ({matches} of {len(P)})", matches=matches, support_before=support0)

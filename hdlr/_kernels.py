@@ -231,9 +231,11 @@ def incidence_cosine(z, fx, fy, cx, cy):
 
 @njit(cache=True)
 def partner_bounds(uv, normals, spacing_px, angle_cos):
-    """The twin of `hdlr.perception.edge_refinement.partner_bounds` (tests/test_edge_refinement.py
-    checks they agree): per sample, half the distance along its normal to the nearest sample of a
-    parallel model edge crossing its normal line, below (lo <= 0) and above (hi >= 0)."""
+    """The edge refinement's search bounds (EdgeRefinementConfig.partner_bounds): per contour sample
+    (image points uv, unit normals), half the distance along its normal to the nearest sample of a
+    parallel model edge (|n_i . n_j| >= angle_cos) crossing its normal line (within half the sample
+    spacing), below (lo <= 0) and above (hi >= 0); -inf / inf where there is none. Its plain-numpy
+    twin is in tests/test_edge_refinement.py, which checks they agree."""
     m = uv.shape[0]
     lo = np.full(m, -np.inf)
     hi = np.full(m, np.inf)

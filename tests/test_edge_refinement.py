@@ -12,7 +12,7 @@ from hdlr.models.objects import BOP_MODELS_DIR
 from hdlr.perception.bop import load_ply
 from hdlr.perception.edge_depth import EdgeDepthConfig
 from hdlr.perception.edge_models import object_edges
-from hdlr.perception.edge_refinement import MaskSampler, partner_bounds, refine_pose_with_edges
+from hdlr.perception.edge_refinement import MaskSampler, refine_pose_with_edges
 from hdlr.perception.pose_tracker import PoseTrackerConfig
 from hdlr.perception.surface_codes import ModelRaycaster
 
@@ -29,6 +29,29 @@ def _caster(obj_id):
         _CASTERS[obj_id] = (ModelRaycaster(*load_ply(BOP_MODELS_DIR / f"obj_{obj_id:06d}.ply")),
                             load_ply(BOP_MODELS_DIR / f"obj_{obj_id:06d}.ply")[0])
     return _CASTERS[obj_id]
+
+
+def partner_bounds(uv, normals, spacing_px: float, angle_cos: float):
+    """(lo (M,) <= 0, hi (M,) >= 0): how far each sample may search along its normal before it is
+    nearer another model edge than its own: half the distance, along the normal, to the nearest
+    sample of a parallel edge that crosses the normal line (within half the sample spacing of it);
+    -inf / inf where there is none. Samples of the same edge lie about a spacing apart along it.
+    The plain-numpy twin of hdlr._kernels.partner_bounds, which the refinement runs."""
+    M = len(uv)
+    lo, hi = np.full(M, -np.inf), np.full(M, np.inf)
+    if M < 2:
+        return lo, hi
+    dx = uv[None, :, 0] - uv[:, None, 0]  # [i, j]: uv_j - uv_i
+    dy = uv[None, :, 1] - uv[:, None, 1]
+    nx, ny = normals[:, 0:1], normals[:, 1:2]
+    along = nx * dx + ny * dy
+    across = np.abs(-ny * dx + nx * dy)
+    parallel = np.abs(nx * normals[None, :, 0] + ny * normals[None, :, 1]) >= angle_cos
+    partner = parallel & (across <= 0.5 * spacing_px) & (np.abs(along) > 0.25)
+    np.fill_diagonal(partner, False)
+    hi = np.min(np.where(partner & (along > 0), 0.5 * along, np.inf), axis=1)
+    lo = np.max(np.where(partner & (along < 0), 0.5 * along, -np.inf), axis=1)
+    return lo, hi
 
 
 def _render(obj_id, R, t):

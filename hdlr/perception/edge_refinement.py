@@ -157,32 +157,9 @@ class _Gradient:
         return gx.reshape(*shape, -1), gy.reshape(*shape, -1)
 
 
-def partner_bounds(uv, normals, spacing_px: float, angle_cos: float):
-    """(lo (M,) <= 0, hi (M,) >= 0): how far each sample may search along its normal before it is
-    nearer another model edge than its own: half the distance, along the normal, to the nearest
-    sample of a parallel edge that crosses the normal line (within half the sample spacing of it);
-    -inf / inf where there is none. Samples of the same edge lie about a spacing apart along it.
-    The refinement runs its compiled twin, hdlr._kernels.partner_bounds."""
-    M = len(uv)
-    lo, hi = np.full(M, -np.inf), np.full(M, np.inf)
-    if M < 2:
-        return lo, hi
-    dx = uv[None, :, 0] - uv[:, None, 0]  # [i, j]: uv_j - uv_i
-    dy = uv[None, :, 1] - uv[:, None, 1]
-    nx, ny = normals[:, 0:1], normals[:, 1:2]
-    along = nx * dx + ny * dy
-    across = np.abs(-ny * dx + nx * dy)
-    parallel = np.abs(nx * normals[None, :, 0] + ny * normals[None, :, 1]) >= angle_cos
-    partner = parallel & (across <= 0.5 * spacing_px) & (np.abs(along) > 0.25)
-    np.fill_diagonal(partner, False)
-    hi = np.min(np.where(partner & (along > 0), 0.5 * along, np.inf), axis=1)
-    lo = np.max(np.where(partner & (along < 0), 0.5 * along, -np.inf), axis=1)
-    return lo, hi
-
-
 def _search(grad: _Gradient, uv, normals, search_px, config, bounds=None):
     """(offset along the normal (M,), found (M,) bool) of the best edge within +-search_px (and
-    within `bounds` = (lo, hi) per sample, from `partner_bounds`)."""
+    within `bounds` = (lo, hi) per sample, from `hdlr._kernels.partner_bounds`)."""
     N = int(np.ceil(search_px))
     k = np.arange(-N, N + 1, dtype=np.float64)
     q = uv[:, None, :] + k[None, :, None] * normals[:, None, :]

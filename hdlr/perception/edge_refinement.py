@@ -9,8 +9,8 @@ An edge of the convex parts is visible when one of its two faces faces the camer
 the image, whose face side the pose network's mask does not call the object's, or that another
 object's mask covers, are dropped. Each sample searches along its image normal (+-N px, 1 px steps,
 full resolution) for the strongest colour-gradient edge whose direction matches the normal (with a
-mild prior towards the prediction), located to subpixel by a parabola; with `partner_bounds` (fine levels only) a sample's search stops
-halfway to the next parallel model edge. A robust (Tukey IRLS)
+mild prior towards the prediction), located to subpixel by a parabola; with `partner_bounds` (fine
+levels only) a sample's search stops halfway to the next parallel model edge. A robust (Tukey IRLS)
 Levenberg-Marquardt step of the 6D pose then minimises the point-to-edge-line distances along the
 normals; matches are redone at the new pose, coarse to fine (N, N/2, N/4). The peg's spin about its
 axis is not a parameter (5 DOF), so its symmetry is harmless.

@@ -25,9 +25,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from hdlr import _kernels
+from hdlr import _edge_kernels, _kernels
 from hdlr.kinematics import rotation_angle
 from hdlr.perception.edge_models import ObjectEdges, image_directions, project_points
+from hdlr.perception.edge_search import Gradient, search_edges
 
 
 @dataclass
@@ -82,6 +83,11 @@ class EdgeRefinementConfig:
     # a pose off by more than half a side face's width can still come back (bounded from the first
     # level on, a tracked slab slid into a wrong basin 1.2 deg off near the end of the sweep).
     partner_bounds_search_px: float = 4.0
+    # The samples' projection, the edge search and the Gauss-Newton steps by their compiled twins
+    # (hdlr._edge_kernels): a tracked frame ~2x faster. They agree with the numpy code to rounding
+    # (the search's bilinear sampling is exact where cv2.remap rounds to 1/32 px), not bit for bit:
+    # on in the pose tracker; off in the estimator, whose look-then-move campaigns ran on numpy.
+    compiled: bool = False
 
     def search_ranges(self) -> list:
         return [max(self.min_search_px, self.search_px / 2 ** k) for k in range(max(1, self.levels))]
@@ -134,62 +140,6 @@ class MaskSampler:
         return out.reshape(-1)
 
 
-class _Gradient:
-    """Sobel derivatives of the image in a window, sampled bilinearly."""
-
-    def __init__(self, image, window, color: bool):
-        x0, y0, x1, y1 = window
-        roi = image[y0:y1, x0:x1]
-        if not color and roi.ndim == 3:
-            roi = cv2.cvtColor(roi, cv2.COLOR_RGB2GRAY)
-        roi = np.ascontiguousarray(roi, dtype=np.float32)
-        self.gx = cv2.Sobel(roi, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-        self.gy = cv2.Sobel(roi, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
-        self.origin = np.array([x0, y0], dtype=np.float64)
-        self.peak = float(max(np.abs(self.gx).max(initial=0.0), np.abs(self.gy).max(initial=0.0)))
-
-    def sample(self, q):
-        """(gx, gy) at points q (..., 2) in image pixels, each (..., channels)."""
-        shape = q.shape[:-1]
-        mx = (q[..., 0] - self.origin[0]).astype(np.float32).reshape(1, -1)
-        my = (q[..., 1] - self.origin[1]).astype(np.float32).reshape(1, -1)
-        gx = cv2.remap(self.gx, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        gy = cv2.remap(self.gy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        return gx.reshape(*shape, -1), gy.reshape(*shape, -1)
-
-
-def _search(grad: _Gradient, uv, normals, search_px, config, bounds=None):
-    """(offset along the normal (M,), found (M,) bool) of the best edge within +-search_px (and
-    within `bounds` = (lo, hi) per sample, from `hdlr._kernels.partner_bounds`)."""
-    N = int(np.ceil(search_px))
-    k = np.arange(-N, N + 1, dtype=np.float64)
-    q = uv[:, None, :] + k[None, :, None] * normals[:, None, :]
-    gx, gy = grad.sample(q)
-    dn = gx * normals[:, None, 0:1] + gy * normals[:, None, 1:2]
-    s = np.sum(dn * dn, axis=-1)
-    g2 = np.sum(gx * gx + gy * gy, axis=-1)
-    good = (s >= config.min_gradient ** 2) & (s >= config.min_direction_cos ** 2 * g2)
-    good[:, 1:-1] &= (s[:, 1:-1] >= s[:, :-2]) & (s[:, 1:-1] >= s[:, 2:])
-    good[:, 0] = good[:, -1] = False
-    good &= np.abs(k)[None, :] <= search_px
-    if bounds is not None:
-        good &= (k[None, :] >= bounds[0][:, None]) & (k[None, :] <= bounds[1][:, None])
-    score = np.where(good, s * np.exp(-0.5 * (k / (config.distance_sigma * max(search_px, 1e-6))) ** 2)[None, :], -1.0)
-    best = np.argmax(score, axis=1)
-    rows = np.arange(len(uv))
-    found = score[rows, best] > 0
-    a = np.sqrt(s[rows, np.maximum(best - 1, 0)])
-    b = np.sqrt(s[rows, best])
-    c = np.sqrt(s[rows, np.minimum(best + 1, len(k) - 1)])
-    denom = a - 2 * b + c
-    delta = np.where(np.abs(denom) > 1e-9, 0.5 * (a - c) / np.where(np.abs(denom) > 1e-9, denom, 1.0), 0.0)
-    return k[best] + np.clip(delta, -0.5, 0.5), found
-
-
-def _skew(v):
-    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-
-
 class _Problem:
     def __init__(self, image, K, edges: ObjectEdges, config, mask, occluders):
         self.K, self.edges, self.config = K, edges, config
@@ -212,16 +162,24 @@ class _Problem:
         P, T, D = self.edges.samples(self.prepared, R, t)
         if len(P) == 0:
             return P, np.zeros((0, 2)), np.zeros((0, 2))
-        X, uv = project_points(P, R, t, self.K)
-        tangent, tlen = image_directions(X, T @ R.T, self.K)
-        inward, _ = image_directions(X, D @ R.T, self.K)
-        normals = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
-        side = np.sign(np.einsum("ij,ij->i", normals, inward))
         margin = 2.0
-        keep = (X[:, 2] > 1.0) & (tlen > 1e-9) & (side != 0)
-        keep &= (uv[:, 0] >= margin) & (uv[:, 0] <= self.w - 1 - margin)
-        keep &= (uv[:, 1] >= margin) & (uv[:, 1] <= self.h - 1 - margin)
         cfg = self.config
+        if cfg.compiled:
+            K = self.K
+            uv, normals, side, keep = _edge_kernels.project_samples(
+                *(np.ascontiguousarray(a, dtype=np.float64) for a in (P, T, D, R, t)), float(K[0, 0]),
+                float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), float(self.w), float(self.h), margin)
+            P, uv, normals, side = P[keep], uv[keep], normals[keep], side[keep]
+            keep = np.ones(len(P), dtype=bool)
+        else:
+            X, uv = project_points(P, R, t, self.K)
+            tangent, tlen = image_directions(X, T @ R.T, self.K)
+            inward, _ = image_directions(X, D @ R.T, self.K)
+            normals = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+            side = np.sign(np.einsum("ij,ij->i", normals, inward))
+            keep = (X[:, 2] > 1.0) & (tlen > 1e-9) & (side != 0)
+            keep &= (uv[:, 0] >= margin) & (uv[:, 0] <= self.w - 1 - margin)
+            keep &= (uv[:, 1] >= margin) & (uv[:, 1] <= self.h - 1 - margin)
         if self.mask is not None:
             d = max(cfg.mask_offset_px, self.mask.cell_px)
             keep &= self.mask(uv + d * side[:, None] * normals) > cfg.mask_threshold
@@ -252,7 +210,7 @@ class _Problem:
         P, uv, normals = self.visible(R, t)
         if len(P) == 0:
             return 0.0, 0
-        offset, found = _search(self.grad, uv, normals, self.config.min_search_px, self.config,
+        offset, found = search_edges(self.grad, uv, normals, self.config.min_search_px, self.config,
                                 self.bounds(uv, normals, self.config.min_search_px))
         return float(np.mean(found & (np.abs(offset) <= self.config.support_px))), len(P)
 
@@ -289,7 +247,7 @@ def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: 
     window = problem.window(uv, ranges[0] + 24.0)
     if window is None:
         return keep("contour outside the image")
-    problem.grad = _Gradient(image, window, config.color)
+    problem.grad = Gradient(image, window, config.color)
     if problem.grad.peak < config.min_gradient:
         return keep("featureless image (no gradient)")
     support0, _ = problem.support(R0, t0)
@@ -301,7 +259,7 @@ def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: 
             P, uv, normals = problem.visible(R, t)
             if len(P) < config.min_matches:
                 return keep(f"too few visible contour samples ({len(P)})", support_before=support0)
-            offset, found = _search(problem.grad, uv, normals, search_px, config,
+            offset, found = search_edges(problem.grad, uv, normals, search_px, config,
                                     problem.bounds(uv, normals, search_px))
             matches = int(found.sum())
             if matches < max(config.min_matches, config.min_match_fraction * len(P)):
@@ -335,11 +293,19 @@ def edge_support(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: EdgeRefine
     window = problem.window(uv, config.min_search_px + 4.0) if len(uv) else None
     if window is None:
         return 0.0, 0
-    problem.grad = _Gradient(image, window, config.color)
+    problem.grad = Gradient(image, window, config.color)
     return problem.support(R, t)
 
 
 def _robust_step(R, t, P_M, n, target, K, centre_M, axis_M, config, extra=None):
+    if config.compiled and extra is None:
+        return _edge_kernels.edge_step(
+            np.ascontiguousarray(R, dtype=np.float64), np.ascontiguousarray(t, dtype=np.float64),
+            np.ascontiguousarray(P_M, dtype=np.float64), np.ascontiguousarray(n, dtype=np.float64),
+            np.ascontiguousarray(target, dtype=np.float64), float(K[0, 0]), float(K[1, 1]), float(K[0, 2]),
+            float(K[1, 2]), np.asarray(centre_M, dtype=np.float64),
+            np.zeros(3) if axis_M is None else np.asarray(axis_M, dtype=np.float64), axis_M is not None,
+            float(config.tukey_c), float(config.min_scale_px), float(config.damping))
     X = P_M @ R.T + t
     Z = X[:, 2]
     uv = X[:, :2] / Z[:, None] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
@@ -366,6 +332,11 @@ def _robust_step(R, t, P_M, n, target, K, centre_M, axis_M, config, extra=None):
         return R, t
     H = (J * w[:, None]).T @ J
     g = (J * w[:, None]).T @ e
+    return _update(R, t, H, g, c, B, config, extra)
+
+
+def _update(R, t, H, g, c, B, config, extra):
+    """The damped step of the normal equations (H, g), with `extra`'s residuals added, applied."""
     if extra is not None:
         J_x, e_x, w_x = extra(R, t, c, B)
         H += (J_x * w_x[:, None]).T @ J_x

@@ -30,10 +30,11 @@ def _tracking_edge_config() -> EdgeRefinementConfig:
     # refinement (16/8/4/3 px, one matching each, 250 samples), 8/4/2 px with two matchings each and
     # 160 samples: on an ideal 30-frame sweep about as fast, with a third of the peak errors.
     # Partner bounds: a slab side face seen nearly edge-on no longer pulls the slab ~1 mm and 0.5 deg
-    # off (bench_tracker, ideal: slab median 1.57 -> 0.67 mm, 0.26 -> 0.13 deg).
+    # off (bench_tracker, ideal: slab median 1.57 -> 0.67 mm, 0.26 -> 0.13 deg). Compiled: numpy's
+    # per-call overhead was most of a tracked frame's time (EdgeRefinementConfig.compiled).
     return EdgeRefinementConfig(search_px=8.0, levels=3, min_search_px=2.0, matches_per_level=2,
                                 max_samples=160, max_translation_mm=60.0, max_rotation_deg=10.0,
-                                partner_bounds=True)
+                                partner_bounds=True, compiled=True)
 
 
 # A scenario section (perception.tracker), read by yaml_load_typed: field types stay real types

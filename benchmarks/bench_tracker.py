@@ -178,6 +178,26 @@ def vtk_sequence(sensing: str, seed: int):
     return poses, images, K_used, note, references
 
 
+def cached_vtk_sequence(sensing: str, seed: int, cache: str | None):
+    """vtk_sequence, through the pickle `cache` when given (read if it exists, else written)."""
+    import pickle
+
+    if cache is None:
+        return vtk_sequence(sensing, seed)
+    path = pathlib.Path(cache)
+    if path.exists():
+        with path.open("rb") as f:
+            stored = pickle.load(f)
+        if (stored["sensing"], stored["seed"]) != (sensing, seed):
+            raise SystemExit(f"{path} holds --sensing {stored['sensing']} --seed {stored['seed']}, "
+                             f"not {sensing} {seed}")
+        return stored["sequence"]
+    sequence = vtk_sequence(sensing, seed)
+    with path.open("wb") as f:
+        pickle.dump({"sensing": sensing, "seed": seed, "sequence": sequence}, f, protocol=pickle.HIGHEST_PROTOCOL)
+    return sequence
+
+
 def errors(obj_id, R, t, truth):
     R_true, t_true = truth
     if obj_id == 1:  # symmetric about its axis: the axes' angle
@@ -195,6 +215,10 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--settle-frames", type=int, default=5, help="frames left out of the medians")
     parser.add_argument("--out", default=None, help="default: benchmarks/results/bench_tracker[_flat].json")
+    parser.add_argument("--frames-cache", default=None,
+                        help="vtk: a pickle of the rendered sequence, written if missing and read if present "
+                             "(to time the tracker again without rendering; it must come from the same "
+                             "--sensing and --seed, which it records and checks)")
     args = parser.parse_args()
     if args.out is None:
         args.out = str(ROOT / "benchmarks/results" / ("bench_tracker.json" if args.scene == "vtk"
@@ -202,7 +226,7 @@ def main():
     cv2.setNumThreads(1)
     started = time.perf_counter()
     if args.scene == "vtk":
-        poses, images, K_used, start_note, references = vtk_sequence(args.sensing, args.seed)
+        poses, images, K_used, start_note, references = cached_vtk_sequence(args.sensing, args.seed, args.frames_cache)
         args.frames = len(images)
         renderer = "Drake RenderEngineVtk, the dataset's room and a training-family appearance"
         motion = ("calibration path (50 mm in x in 2 s, 200 mm in y in 4 s, quintic), 0.5 s rest, approach "
@@ -221,6 +245,7 @@ def main():
     tracks = {i: trackers[i].reinitialize(trackers[i].initial(), WRONG[0] @ poses[0][i][0],
                                           poses[0][i][1] + WRONG[1]) for i in (1, 2)}
     per_frame, rows = [], []
+    load_before = list(os.getloadavg())
     for k, image in enumerate(images):
         t0 = time.perf_counter()
         tracks = track_objects(trackers, tracks, image, K_used)
@@ -265,8 +290,9 @@ def main():
             "note": "the tracker against the pose a perfect estimator reports in the calibrated camera (the true "
                     "lens's pixels undistorted with the calibrated intrinsics, PnP); offset: that pose against the "
                     "truth, what the calibration residual alone costs. Evaluation only."},
-        "rate_note": "both objects per frame, one thread, median frame time; measured under nice -n 19 on a "
-                     "machine with two cores busy: a lower bound",
+        "rate_note": "both objects per frame, one thread, median frame time (tracking only: not the render or "
+                     "the sensor model); other load on the machine lowers it: see the load averages",
+        "load_average_before_tracking": load_before, "load_average_after": list(os.getloadavg()),
         "frame_time_ms": {"median": 1000 * float(np.median(per_frame)),
                           "p90": 1000 * float(np.percentile(per_frame, 90)), "max": 1000 * float(np.max(per_frame))},
         "resolution": f"{images[0].shape[1]}x{images[0].shape[0]} stream, ROI around the predicted silhouette "

@@ -1,6 +1,6 @@
 """hdlr's layers import one way: each module imports only its own layer and the layers below.
 
-    0 data and kernels   hdlr.models, hdlr._kernels
+    0 data and kernels   hdlr.models, hdlr._kernels, hdlr._edge_kernels
     1 algorithms         hdlr.kinematics, trajectories, alignment, consistency, gma, sequencing,
                          hdlr.calibration, hdlr.perception (plain numpy/torch/OpenCV)
     2 scenario           hdlr.scenario (the one Scenario; composes the algorithms' configs)
@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "hdlr"
 
 LAYERS = {
-    "hdlr.models": 0, "hdlr._kernels": 0,
+    "hdlr.models": 0, "hdlr._kernels": 0, "hdlr._edge_kernels": 0,
     "hdlr.kinematics": 1, "hdlr.trajectories": 1, "hdlr.alignment": 1, "hdlr.consistency": 1,
     "hdlr.gma": 1, "hdlr.sequencing": 1, "hdlr.calibration": 1, "hdlr.perception": 1,
     "hdlr.faults": 1, "hdlr.servo": 1, "hdlr.servo_task": 1,

@@ -8,7 +8,11 @@ its prior with the widened gate), plus `--scenario-text` overrides. The loop's p
 (captures that recorded them); otherwise every look is graded as a first look.
 
     .venv/bin/python benchmarks/replay_looks.py LOOKS.npz... --out benchmarks/results/look_replays/NAME.json \
-        [--scenario-text '{perception: {network: {unoccluded: []}}}'] [--rgb-only]
+        [--scenario-text '{perception: {network: {unoccluded: []}}}'] [--rgb-only] [--loop-priors] [--held]
+
+With `--held` the held peg's looks are refined on the earlier captured looks too (one kept per
+`perception.network.held.interval_s`, as the loop's PoseEstimator keeps them); without it every
+look is its own image's (the held refinement gets no earlier images).
 
 Writes per-look rows (object, score, source, translation error along camera x / y / z in mm,
 rotation error in degrees: for the peg the angle between the symmetry axes) and per-object
@@ -29,6 +33,7 @@ from pydrake.math import RigidTransform
 from hdlr.diagrams.pipeline import network_config
 from hdlr.kinematics import direction_angle
 from hdlr.perception.estimator import OBJECT_NAMES, PoseEstimatorPipeline
+from hdlr.perception.held_refinement import keep_frame
 from hdlr.scenario import load_scenario
 
 # An estimate farther from the truth than this counts as wrong (mm): the peg-mount and track checks
@@ -65,20 +70,25 @@ def loop_priors(capture, i: int, priors: dict) -> dict:
     return out
 
 
-def replay(path: Path, overrides: list[str], rgb_only: bool, with_loop_priors: bool = False) -> list[dict]:
+def replay(path: Path, overrides: list[str], rgb_only: bool, with_loop_priors: bool = False,
+           held: bool = False) -> list[dict]:
     capture = np.load(path)
     scenario = case_scenario(capture, overrides)
     config, priors = network_config(scenario, RigidTransform(capture["X_CO1_nominal"]))
     if rgb_only:
         config.depth_refine = False
     estimator = PoseEstimatorPipeline.load_default(config=config)
-    rows = []
+    rows, frames = [], ()
     for i, t in enumerate(capture["t"]):
         depth = capture["depth"][i] if config.depth_refine else None
         start = time.perf_counter()
         look_priors = loop_priors(capture, i, priors) if with_loop_priors else priors
-        out = estimator.estimate(capture["color"][i], depth, capture["K"], look_priors)
+        earlier = {1: [frame for _, frame in frames]} if held else None
+        out = estimator.estimate(capture["color"][i], depth, capture["K"], look_priors, earlier)
         seconds = time.perf_counter() - start
+        if held and estimator.uses_earlier_images and out[1].ok:  # as the loop's PoseEstimator keeps them
+            frames = keep_frame(frames, float(t), estimator.held_frame(1, capture["color"][i], capture["K"],
+                                                                       out[1].X_CO), config.held)
         for obj_id, estimate in out.items():
             truth = RigidTransform(capture[f"X_CO{obj_id}"][i])
             row = dict(capture=path.name, t=float(t), phase=str(capture["phase"][i]), object=OBJECT_NAMES[obj_id],
@@ -102,6 +112,7 @@ def summary(rows: list[dict]) -> dict:
             median_abs_mm=[float(np.median([abs(r["dt_mm"][k]) for r in posed])) if posed else math.nan
                            for k in range(3)],
             median_axis_deg=float(np.median([r["axis_deg"] for r in posed])) if posed else math.nan,
+            mean_axis_deg=float(np.mean([r["axis_deg"] for r in posed])) if posed else math.nan,
             max_norm_mm=max((r["norm_mm"] for r in posed), default=math.nan))
     return out
 
@@ -113,11 +124,15 @@ def main():
     parser.add_argument("--scenario-text", action="append", default=[], help="YAML overrides (repeatable)")
     parser.add_argument("--rgb-only", action="store_true", help="no depth refinement")
     parser.add_argument("--loop-priors", action="store_true", help="the priors the loop gave each look")
+    parser.add_argument("--held", action="store_true",
+                        help="refine the held peg on the earlier captured looks too, kept as the loop keeps them "
+                             "(perception.network.held; RGB only)")
     args = parser.parse_args()
     rows = [row for path in args.captures
-            for row in replay(path, args.scenario_text, args.rgb_only, args.loop_priors)]
+            for row in replay(path, args.scenario_text, args.rgb_only, args.loop_priors, args.held)]
     result = dict(captures=[str(p) for p in args.captures], scenario_text=args.scenario_text,
-                  rgb_only=args.rgb_only, loop_priors=args.loop_priors, summary=summary(rows), looks=rows)
+                  rgb_only=args.rgb_only, loop_priors=args.loop_priors, held=args.held, summary=summary(rows),
+                  looks=rows)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     for row in rows:

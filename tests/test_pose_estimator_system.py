@@ -195,3 +195,52 @@ def test_a_held_prior_carries_its_gate_and_the_estimator_keeps_only_poses_inside
     assert not within_gate(R, t - [0, 0, 43.0], prior, 60.0, 10.0)
     assert not within_gate(tilted, t, prior, 60.0, 10.0)
     assert within_gate(tilted, t - [0, 0, 43.0], X_CO1, 60.0, 10.0)
+
+
+class _Held(_Recording):
+    """An estimator that refines held objects on earlier images: records what it was given."""
+
+    def __init__(self, result):
+        super().__init__(result)
+        self.earlier, self.cut = [], 0
+        from hdlr.perception.held_refinement import HeldRefinementConfig
+
+        self.held_config = HeldRefinementConfig(count=2, interval_s=1.0)
+
+    uses_earlier_images = True
+
+    def held_frame(self, obj_id, rgb, X_CO):
+        self.cut += 1
+        return f"frame {self.cut}"
+
+    def estimate(self, rgb, depth, priors=None, earlier=None):
+        self.earlier.append({k: list(v) for k, v in (earlier or {}).items()})
+        return super().estimate(rgb, depth, priors)
+
+
+def test_a_held_object_is_refined_on_one_earlier_frame_per_interval_the_newest_kept():
+    from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
+
+    from hdlr.systems.messages import EstimateSet
+    from hdlr.systems.pose_estimator import PoseEstimator
+
+    estimator = _Held({1: (RigidTransform([0.0, 0.15, 0.45]), 0.9, "")})
+    system = PoseEstimator(estimator, [1], 0.3, 0.0, held_ids=(1,))
+    context = system.CreateDefaultContext()
+    system.color_image_input.FixValue(context, ImageRgba8U(4, 4))
+    system.depth_image_input.FixValue(context, ImageDepth32F(4, 4))
+    system.X_BT_measured_input.FixValue(context, RigidTransform([4.5, 0.0, 1.5]))
+    system.filtered_estimates_input.FixValue(context, EstimateSet())
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(3.65)  # looks at 0, 0.3, ..., 3.6 s
+    # A frame is cut only when one is due (0, 1.2, 2.4, 3.6 s: the first look at least 1 s after the last
+    # kept), each look gets the kept ones (at most 2), never its own.
+    assert estimator.cut == 4
+    assert estimator.earlier[0] == {1: []}
+    assert estimator.earlier[1] == {1: ["frame 1"]}
+    assert estimator.earlier[5] == {1: ["frame 1", "frame 2"]}
+    assert estimator.earlier[12] == {1: ["frame 2", "frame 3"]}
+    # A look without a pose keeps nothing.
+    estimator.result = {1: (None, 0.0, "not detected")}
+    simulator.AdvanceTo(6.0)
+    assert estimator.cut == 4

@@ -23,12 +23,13 @@ from hdlr.perception.edge_depth import refine_with_edges_and_depth
 from hdlr.perception.edge_models import object_edges
 from hdlr.perception.edge_refinement import MaskSampler, edge_support, refine_pose_with_edges
 from hdlr.perception.estimator_config import EstimatorConfig
+from hdlr.perception.held_refinement import held_gradient, refine_estimate_on_earlier
 from hdlr.perception.look_geometry import depth_primitives, full_resolution_mask, image_problem, orthonormal
 from hdlr.perception.pattern_aliases import grid_pitches_mm, resolve_aliases
 from hdlr.perception.pose_estimate import OBJECT_NAMES, SOURCE_NETWORK, PoseEstimate  # noqa: F401 (re-exported)
 from hdlr.perception.pose_solver import SquareCrop, correspondences_from_codes, solve_pnp
 from hdlr.perception.primitive_fits import model_pixels
-from hdlr.perception.priors import prior_box, prior_search, within_gate
+from hdlr.perception.priors import prior_box, prior_search, range_starts, within_gate
 from hdlr.perception.weights import WEIGHTS_DIR, build_network, load_weights
 
 
@@ -108,7 +109,17 @@ class PoseEstimatorPipeline:
             self._icp_targets[obj_id] = icp_target(*self.model(obj_id), seed=obj_id)
         return self._icp_targets[obj_id]
 
-    def estimate(self, color_rgb, depth_m=None, K=None, priors: dict | None = None) -> dict:
+    uses_earlier_images = property(lambda self: self.config.held.enabled and not self.config.depth_refine,
+                                   doc="Whether `estimate` refines held objects on earlier images (no depth).")
+
+    def held_frame(self, obj_id, color_rgb, K, X_CO):
+        """The image's gradient around the object's contour at X_CO (m), for later looks' `earlier`
+        (None where the image's edges do not confirm the pose)."""
+        return None if X_CO is None or image_problem(color_rgb, K) else held_gradient(
+            X_CO, np.ascontiguousarray(np.asarray(color_rgb)[..., :3]), K, self._edges(obj_id), self.config)
+
+    def estimate(self, color_rgb, depth_m=None, K=None, priors: dict | None = None, earlier: dict | None = None
+                 ) -> dict:
         """{obj_id: PoseEstimate} for one RGB image (H, W, 3) uint8, an optional depth image (H, W) in m, and K.
 
         `priors` {obj_id: X_CO (RigidTransform, m)}: a known approximate pose of an object (the peg's
@@ -117,6 +128,8 @@ class PoseEstimatorPipeline:
         For the objects in `config.prior_box` the model's box at the prior is also a detection (where
         the detector misses the object, or its detections' poses are not confirmed). An unconfirmed
         prior gives no estimate.
+        `earlier` {obj_id: [held_frame, ...]}: without depth, a held object's pose is refined on
+        earlier images too (`config.held`).
         """
         import torch
 
@@ -195,6 +208,11 @@ class PoseEstimatorPipeline:
                     and self.config.rgb_refine:
                 results[obj_id] = self._estimate_from_prior(obj_id, prior, rgb, K, self._occluders(obj_id, maps, s),
                                                             results[obj_id])
+        if self.uses_earlier_images and depth_mm is None:
+            for obj_id, gradients in (earlier or {}).items():
+                if obj_id in results and gradients:
+                    results[obj_id] = refine_estimate_on_earlier(results[obj_id], gradients, rgb, K,
+                                                                 self._edges(obj_id), self.config)
         return {i: results[i] for i in ids}
 
     def _occluders(self, obj_id, maps, s) -> list:
@@ -247,15 +265,6 @@ class PoseEstimatorPipeline:
             return [self.config.edges]
         wide = prior_search(self.config.edges, prior, self.config.prior_search_px)
         return [self.config.edges] if wide is self.config.edges else [self.config.edges, wide]
-
-    def _range_starts(self, obj_id, prior) -> list:
-        """(R, t mm) starts of the prior pose slid farther along its viewing ray by each
-        `config.range_start_offsets_mm` (objects in `config.range_start`)."""
-        R_p, t_p = prior.rotation().matrix(), 1000.0 * np.asarray(prior.translation())
-        r_p = float(np.linalg.norm(t_p))
-        if OBJECT_NAMES.get(obj_id) not in self.config.range_start or not r_p > 0:
-            return []
-        return [(R_p, t_p * ((r_p + offset) / r_p)) for offset in self.config.range_start_offsets_mm]
 
     def _common_support(self, obj_id, edge, rgb, K) -> float:
         """Edge-confirmed contour samples of a refined pose, scored alike whatever its start."""
@@ -325,7 +334,9 @@ class PoseEstimatorPipeline:
             if use_prior:
                 R_p, t_p = prior.rotation().matrix(), 1000.0 * prior.translation()
                 starts += [(True, R_p, t_p, edges) for edges in self._prior_edges(obj_id, prior)]
-                starts += [(True, R0, t0, self.config.edges) for R0, t0 in self._range_starts(obj_id, prior)]
+                if OBJECT_NAMES.get(obj_id) in self.config.range_start:
+                    starts += [(True, R0, t0, self.config.edges)
+                               for R0, t0 in range_starts(prior, self.config.range_start_offsets_mm)]
             mask = MaskSampler.from_crop(mask_prob, crop, s)
             best, best_support = None, -1.0
             for is_prior, R0, t0, edges in starts:

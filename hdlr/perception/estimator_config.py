@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from hdlr.perception.depth_refinement import DepthRefinementConfig
 from hdlr.perception.edge_depth import EdgeDepthConfig
 from hdlr.perception.edge_refinement import EdgeRefinementConfig
+from hdlr.perception.held_refinement import HeldRefinementConfig
 from hdlr.perception.pose_solver import PnpConfig
 
 
@@ -110,6 +111,10 @@ class EstimatorConfig:
     # together before the depth refinement (hdlr.perception.edge_depth): its silhouette leaves a
     # family of nearer-and-tilted poses that RGB cannot tell apart.
     edge_depth: EdgeDepthConfig = field(default_factory=EdgeDepthConfig)
+    # Without depth, the held peg's edge-refined pose is refined on this image and earlier ones
+    # together (hdlr.perception.held_refinement): its pose in C is the same in each, and the family
+    # that one image leaves open is picked by what lies behind the peg in that image.
+    held: HeldRefinementConfig = field(default_factory=HeldRefinementConfig)
     pnp: PnpConfig = field(default_factory=PnpConfig)
     # Torch threads used by the networks (1: on the shared 2-core machine a second thread only
     # waited, benchmarks/results/bench_perception.json).

@@ -76,3 +76,11 @@ def prior_box(vertices_mm, prior, K, width: int, height: int, min_side_px: float
     if x1 - x0 < min_side_px or y1 - y0 < min_side_px:
         return None
     return (float(x0), float(y0), float(x1 - x0), float(y1 - y0))
+
+
+def range_starts(prior, offsets_mm) -> list:
+    """(R, t mm) starts of the prior pose slid farther along its viewing ray by each offset (mm)
+    (`EstimatorConfig.range_start`)."""
+    R_p, t_p = prior.rotation().matrix(), 1000.0 * np.asarray(prior.translation())
+    r_p = float(np.linalg.norm(t_p))
+    return [(R_p, t_p * ((r_p + offset) / r_p)) for offset in offsets_mm] if r_p > 0 else []

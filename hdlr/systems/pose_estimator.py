@@ -108,10 +108,26 @@ class NetworkEstimator:
 
     supports_priors = True
 
-    def estimate(self, rgb: np.ndarray, depth: np.ndarray, priors: dict | None = None) -> dict:
-        """`priors` {obj_id: X_CO} for this image join (and override) the fixed ones."""
+    @property
+    def uses_earlier_images(self) -> bool:
+        """Whether held objects are refined on earlier images too (`held_frame`, `estimate`'s `earlier`)."""
+        return self.pipeline.uses_earlier_images
+
+    @property
+    def held_config(self):
+        return self.pipeline.config.held
+
+    def held_frame(self, obj_id: int, rgb: np.ndarray, X_CO):
+        """What of this image later looks of a held object are refined on (or None)."""
+        return self.pipeline.held_frame(obj_id, rgb, self.K, X_CO)
+
+    def estimate(self, rgb: np.ndarray, depth: np.ndarray, priors: dict | None = None, earlier: dict | None = None
+                 ) -> dict:
+        """`priors` {obj_id: X_CO} for this image join (and override) the fixed ones; `earlier`
+        {obj_id: [held_frame, ...]} of earlier images."""
         out = {}
-        for obj_id, estimate in self.pipeline.estimate(rgb, depth, self.K, {**self.priors, **(priors or {})}).items():
+        for obj_id, estimate in self.pipeline.estimate(rgb, depth, self.K, {**self.priors, **(priors or {})},
+                                                       earlier).items():
             X = getattr(estimate, "X_CO", None)
             reason = getattr(estimate, "reason", "") or ""
             if X is None and not reason:
@@ -141,6 +157,9 @@ class _EstimatorState:
     # ((image stamp, X_BT_measured 4x4, {predicted obj_id: its raw X_CO 4x4}), …) of the last images,
     # oldest first
     captures: tuple = ()
+    # {held obj_id: ((image stamp, held_frame), …) oldest first}: earlier images the held objects'
+    # looks are refined on too (estimators with `uses_earlier_images`).
+    held_frames: tuple = ()
 
     def __deepcopy__(self, memo):
         return self
@@ -205,6 +224,8 @@ class PoseEstimator(LeafSystem):
         priors_ok = getattr(estimator, "supports_priors", False)
         self._predicted = tuple(int(i) for i in predicted_ids) if priors_ok else ()
         self._held = tuple(int(i) for i in held_ids) if priors_ok else ()
+        # Held objects ride at one pose in C: later looks are refined on earlier images too.
+        self._held_frames = self._held if getattr(estimator, "uses_earlier_images", False) else ()
         self.filtered_estimates_input = self.X_BT_measured_input = None
         if self._predicted or self._held:
             self.filtered_estimates_input = self.DeclareAbstractInputPort("filtered_estimates", Value(EstimateSet()))
@@ -258,9 +279,11 @@ class PoseEstimator(LeafSystem):
         """The priors a look at the context's time would get (for diagnosis: benchmarks/capture_looks.py)."""
         return self.predicted_priors(context, context.get_abstract_state(int(self._state)).get_value().captures)
 
-    def run_estimator(self, context, captures=()) -> EstimateSet:
-        """The estimate of the image at the context's time (the heavy part)."""
+    def run_estimator(self, context, captures=(), held_frames=()) -> tuple:
+        """(EstimateSet, held_frames) of the image at the context's time (the heavy part):
+        `held_frames` ((obj_id, ((stamp, frame), …)), …) with this image's frame kept where due."""
         t = context.get_time()
+        kept = dict(held_frames)
         try:
             if self._estimator.needs_truth:
                 raw = self._estimator.estimate_from_truth(
@@ -272,8 +295,14 @@ class PoseEstimator(LeafSystem):
                 else:
                     depth = self.depth_image_input.Eval(context).data[:, :, 0]
                     priors = self.predicted_priors(context, captures)
-                    raw = (self._estimator.estimate(_rgb(color), depth, priors) if priors
-                           else self._estimator.estimate(_rgb(color), depth))
+                    rgb = _rgb(color)
+                    if self._held_frames:
+                        earlier = {i: [frame for _, frame in kept.get(i, ())] for i in self._held_frames}
+                        raw = self._estimator.estimate(rgb, depth, priors, earlier)
+                        kept = self._keep_held_frames(kept, raw, rgb, t + self._clock_offset)
+                    else:
+                        raw = (self._estimator.estimate(rgb, depth, priors) if priors
+                               else self._estimator.estimate(rgb, depth))
         except Exception as error:  # a failing stage is reported, never raised into the loop
             raw = {i: (None, 0.0, f"not detected: estimator failed: {error}")
                    for i in self._obj_ids}
@@ -294,7 +323,22 @@ class PoseEstimator(LeafSystem):
             latency = float(self._latency_sampler(int(round(t / self._period))))
         stamp = t + self._clock_offset
         return EstimateSet(stamp, t + latency, self.source, tuple(
-            dataclasses.replace(estimate, stamp=stamp) for estimate in estimates))
+            dataclasses.replace(estimate, stamp=stamp) for estimate in estimates)), tuple(kept.items())
+
+    def _keep_held_frames(self, kept: dict, raw: dict, rgb, stamp: float) -> dict:
+        """`kept` with this image's frame of each held object whose pose it confirms, where due."""
+        from hdlr.perception.held_refinement import keep_frame
+
+        out = dict(kept)
+        for obj_id in self._held_frames:
+            X, _, reason = raw.get(obj_id, (None, 0.0, ""))
+            if X is not None and not reason and np.all(np.isfinite(X.GetAsMatrix4())):
+                frames = kept.get(obj_id, ())
+                if frames and stamp < frames[-1][0] + self._estimator.held_config.interval_s:
+                    continue  # not due: skip cutting the gradient
+                frame = self._estimator.held_frame(obj_id, rgb, X)
+                out[obj_id] = keep_frame(frames, stamp, frame, self._estimator.held_config)
+        return out
 
     def _update(self, context, state):
         current = context.get_abstract_state(int(self._state)).get_value()
@@ -308,8 +352,9 @@ class PoseEstimator(LeafSystem):
                 published = newest
         ticks = t / self._period
         captures = current.captures
+        held_frames = current.held_frames
         if abs(ticks - round(ticks)) < 1e-6:
-            result = self.run_estimator(context, captures)
+            result, held_frames = self.run_estimator(context, captures, current.held_frames)
             if self._predicted:
                 X_BT = self.X_BT_measured_input.Eval(context).GetAsMatrix4()
                 raw = {e.obj_id: e.X_CO.GetAsMatrix4() for e in result.estimates
@@ -320,4 +365,4 @@ class PoseEstimator(LeafSystem):
             else:
                 pending = pending + ((result.published, result),)
         state.get_mutable_abstract_state(int(self._state)).set_value(
-            _EstimatorState(published, pending, captures))
+            _EstimatorState(published, pending, captures, held_frames))

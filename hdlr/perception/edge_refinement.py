@@ -215,6 +215,29 @@ class _Problem:
         return float(np.mean(found & (np.abs(offset) <= self.config.support_px))), len(P)
 
 
+def prepare_problem(R0, t0, image, K, edges: ObjectEdges, config: EdgeRefinementConfig, mask=None, occluders=()):
+    """(the refinement's problem with its image gradient around the contour at the start pose (R0,
+    t0 mm), '') or (None, why the pose cannot be refined)."""
+    if image is None or np.asarray(image).ndim not in (2, 3) or min(np.asarray(image).shape[:2]) < 8:
+        return None, "no usable image"
+    image = np.asarray(image)
+    if image.dtype != np.uint8 and not np.all(np.isfinite(image)):
+        return None, "image contains NaN or infinite values"
+    if not (np.all(np.isfinite(R0)) and np.all(np.isfinite(t0)) and t0[2] > 0):
+        return None, "input pose not finite or behind the camera"
+    problem = _Problem(image, K, edges, config, mask, occluders)
+    P, uv, _ = problem.visible(R0, t0)
+    if len(P) < config.min_matches:
+        return None, f"too few visible contour samples ({len(P)})"
+    window = problem.window(uv, config.search_ranges()[0] + 24.0)
+    if window is None:
+        return None, "contour outside the image"
+    problem.grad = Gradient(image, window, config.color)
+    if problem.grad.peak < config.min_gradient:
+        return None, "featureless image (no gradient)"
+    return problem, ""
+
+
 def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: EdgeRefinementConfig | None = None,
                            mask: MaskSampler | None = None, occluders=(), extra=None,
                            support_slack: float = 0.0) -> EdgeRefinementResult:
@@ -232,24 +255,10 @@ def refine_pose_with_edges(R_CM, t_CM_mm, image, K, edges: ObjectEdges, config: 
     t0 = np.asarray(t_CM_mm, dtype=np.float64).reshape(3)
     K = np.asarray(K, dtype=np.float64)
     keep = lambda reason, **kw: EdgeRefinementResult(R0, t0, False, reason=reason, **kw)  # noqa: E731
-    if image is None or np.asarray(image).ndim not in (2, 3) or min(np.asarray(image).shape[:2]) < 8:
-        return keep("no usable image")
-    image = np.asarray(image)
-    if image.dtype != np.uint8 and not np.all(np.isfinite(image)):
-        return keep("image contains NaN or infinite values")
-    if not (np.all(np.isfinite(R0)) and np.all(np.isfinite(t0)) and t0[2] > 0):
-        return keep("input pose not finite or behind the camera")
-    problem = _Problem(image, K, edges, config, mask, occluders)
-    P, uv, _ = problem.visible(R0, t0)
-    if len(P) < config.min_matches:
-        return keep(f"too few visible contour samples ({len(P)})")
+    problem, reason = prepare_problem(R0, t0, image, K, edges, config, mask, occluders)
+    if reason:
+        return keep(reason)
     ranges = config.search_ranges()
-    window = problem.window(uv, ranges[0] + 24.0)
-    if window is None:
-        return keep("contour outside the image")
-    problem.grad = Gradient(image, window, config.color)
-    if problem.grad.peak < config.min_gradient:
-        return keep("featureless image (no gradient)")
     support0, _ = problem.support(R0, t0)
     axis = edges.symmetry_axis_M
     R, t = R0.copy(), t0.copy()

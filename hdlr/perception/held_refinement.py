@@ -26,6 +26,7 @@ from hdlr.perception.edge_refinement import (
     _Problem,
     _robust_step,
     _within_limits,
+    prepare_problem,
 )
 from hdlr.perception.edge_search import Gradient, search_edges
 
@@ -81,19 +82,10 @@ def refine_held_pose(R_CM, t_CM_mm, image, K, edges, config: EdgeRefinementConfi
     t0 = np.asarray(t_CM_mm, dtype=np.float64).reshape(3)
     K = np.asarray(K, dtype=np.float64)
     keep = lambda reason, **kw: EdgeRefinementResult(R0, t0, False, reason=reason, **kw)  # noqa: E731
-    if not (np.all(np.isfinite(R0)) and np.all(np.isfinite(t0)) and t0[2] > 0):
-        return keep("input pose not finite or behind the camera")
-    problem = _Problem(np.asarray(image), K, edges, config, None, ())
-    P, uv, _ = problem.visible(R0, t0)
-    if len(P) < config.min_matches:
-        return keep(f"too few visible contour samples ({len(P)})")
+    problem, reason = prepare_problem(R0, t0, image, K, edges, config)
+    if reason:
+        return keep(reason)
     ranges = config.search_ranges()
-    window = problem.window(uv, ranges[0] + 24.0)
-    if window is None:
-        return keep("contour outside the image")
-    problem.grad = Gradient(problem.image, window, config.color)
-    if problem.grad.peak < config.min_gradient:
-        return keep("featureless image (no gradient)")
     support0, _ = problem.support(R0, t0)
     gradients = [problem.grad, *earlier]
     common0 = _common_support(problem, gradients, R0, t0)

@@ -63,10 +63,15 @@ def held_gradient(X_CO, image, K, edges, config):
     return problem.grad if support >= config.min_verification else None
 
 
+def frame_due(frames: tuple, time_s: float, config: HeldRefinementConfig) -> bool:
+    """Whether an image at time_s is kept: none is, or the newest kept one is `interval_s` older."""
+    return not frames or time_s >= frames[-1][0] + config.interval_s
+
+
 def keep_frame(frames: tuple, time_s: float, gradient, config: HeldRefinementConfig) -> tuple:
-    """`frames` ((time, Gradient), ... oldest first) with this image's gradient appended when the
-    newest kept one is at least `interval_s` older, the newest `count` kept."""
-    if gradient is None or (frames and time_s < frames[-1][0] + config.interval_s):
+    """`frames` ((time, Gradient), ... oldest first) with this image's gradient appended where one
+    is due (`frame_due`), the newest `count` kept."""
+    if gradient is None or not frame_due(frames, time_s, config):
         return frames
     return (tuple(frames) + ((float(time_s), gradient),))[-max(1, config.count):]
 

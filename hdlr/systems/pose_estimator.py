@@ -327,15 +327,15 @@ class PoseEstimator(LeafSystem):
 
     def _keep_held_frames(self, kept: dict, raw: dict, rgb, stamp: float) -> dict:
         """`kept` with this image's frame of each held object whose pose it confirms, where due."""
-        from hdlr.perception.held_refinement import keep_frame
+        from hdlr.perception.held_refinement import frame_due, keep_frame
 
         out = dict(kept)
         for obj_id in self._held_frames:
             X, _, reason = raw.get(obj_id, (None, 0.0, ""))
             if X is not None and not reason and np.all(np.isfinite(X.GetAsMatrix4())):
                 frames = kept.get(obj_id, ())
-                if frames and stamp < frames[-1][0] + self._estimator.held_config.interval_s:
-                    continue  # not due: skip cutting the gradient
+                if not frame_due(frames, stamp, self._estimator.held_config):
+                    continue  # not due: the gradient is not cut
                 frame = self._estimator.held_frame(obj_id, rgb, X)
                 out[obj_id] = keep_frame(frames, stamp, frame, self._estimator.held_config)
         return out
